@@ -1,0 +1,181 @@
+"""Flax modules: spiking actor and critic (SPEC section 3, E13, E14) and their non-spiking DDPG twins.
+
+Spiking modules are time-major: inputs [T, B, n]. Each `LIFLayer` computes its input for all T steps with
+one matmul and then runs the recurrence of jsnn.neurons as one scan, so a layer is one matmul plus one fused
+loop. Layers sow two diagnostics into the "diagnostics" collection, read with
+`module.apply(params, ..., mutable=["diagnostics"])`:
+  `<layer>/rate`: mean spikes per neuron per step, and
+  `<layer>/window`: fraction of voltages where the surrogate gradient exceeds 10% of its peak.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from jsnn.neurons import LIFParameters, LIParameters, li_scan, lif_scan, surrogate_window_fraction
+
+Array = jax.Array
+
+
+def torch_uniform(fan_in: int):
+    """PyTorch nn.Linear default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (SPEC section 3)."""
+    bound = 1.0 / math.sqrt(fan_in)
+
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -bound, bound)
+
+    return init
+
+
+class TorchDense(nn.Module):
+    """A Dense layer initialised like PyTorch's nn.Linear (weights and biases uniform +-1/sqrt(fan_in))."""
+
+    features: int
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        fan_in = x.shape[-1]
+        return nn.Dense(self.features, kernel_init=torch_uniform(fan_in), bias_init=torch_uniform(fan_in))(x)
+
+
+class LIFLayer(nn.Module):
+    """Dense then LIF over the leading T axis: [T, ..., n_in] -> spikes [T, ..., features]."""
+
+    features: int
+    lif: LIFParameters = LIFParameters()
+    unroll: int | bool = True
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        current = TorchDense(self.features)(x)  # one matmul for all T steps
+        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll)
+        self.sow("diagnostics", "rate", jnp.mean(spikes))
+        self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
+        return spikes
+
+
+class LILayer(nn.Module):
+    """Dense then leaky-integrate over the leading T axis: [T, ..., n_in] -> voltages [T, ..., features]."""
+
+    features: int
+    li: LIParameters = LIParameters()
+    unroll: int | bool = True
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        return li_scan(TorchDense(self.features)(x), self.li, unroll=self.unroll)
+
+
+@dataclasses.dataclass(frozen=True)
+class SpikingNetworkConfig:
+    """Layer sizes and neuron parameters of the spiking actor and critic; defaults from SPEC section 3."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_state_hidden: int = 512
+    critic_hidden: tuple[int, ...] = (512,)
+    lif: LIFParameters = LIFParameters()
+    li: LIParameters = LIParameters()
+    unroll: int | bool = True
+
+
+@dataclasses.dataclass(frozen=True)
+class MLPNetworkConfig:
+    """Layer sizes of the non-spiking DDPG twin (Stable-Baselines3 layout, SPEC section 3)."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)
+    critic_hidden: tuple[int, ...] = (512, 512)
+
+
+class SpikingActor(nn.Module):
+    """Spiking actor network (SAN), SPEC section 3.
+
+    Input: encoded state spikes [T, B, 2d]. Returns (action [B, n_act], temporal action content A [T, B, n_act]),
+    with A the voltages of the LI output layer and action = tanh(mean_t A_t) (E13).
+    """
+
+    action_size: int
+    hidden: Sequence[int] = (256, 256)
+    lif: LIFParameters = LIFParameters()
+    li: LIParameters = LIParameters()
+    unroll: int | bool = True
+
+    @nn.compact
+    def __call__(self, spikes: Array) -> tuple[Array, Array]:
+        x = spikes
+        for features in self.hidden:
+            x = LIFLayer(features, self.lif, self.unroll)(x)
+        content = LILayer(self.action_size, self.li, self.unroll)(x)
+        return action_from_content(content), content
+
+
+def action_from_content(content: Array) -> Array:
+    """E13: a = tanh(mean_t V_t) for temporal action content [T, ..., n_act]."""
+    return jnp.tanh(jnp.mean(content, axis=0))
+
+
+class SpikingCritic(nn.Module):
+    """Spiking critic network (SCN), SPEC section 3 and E14.
+
+    Inputs: state spikes [T, B, 2d] and temporal action content [T, B, n_act]. The state passes
+    Dense(state_hidden) -> LIF, the action content Dense(n_act) -> LIF; the two spike trains are concatenated
+    and pass the hidden LIF layers, then Dense(1) -> LI. Returns Q = mean_t V_t, shape [B].
+    """
+
+    state_hidden: int = 512
+    hidden: Sequence[int] = (512,)
+    lif: LIFParameters = LIFParameters()
+    li: LIParameters = LIParameters()
+    unroll: int | bool = True
+
+    @nn.compact
+    def __call__(self, spikes: Array, content: Array) -> Array:
+        s = LIFLayer(self.state_hidden, self.lif, self.unroll, name="state_branch")(spikes)
+        a = LIFLayer(content.shape[-1], self.lif, self.unroll, name="action_branch")(content)
+        x = jnp.concatenate([s, a], axis=-1)
+        for features in self.hidden:
+            x = LIFLayer(features, self.lif, self.unroll)(x)
+        voltages = LILayer(1, self.li, self.unroll)(x)
+        return jnp.mean(voltages, axis=0)[..., 0]
+
+
+class MLPActor(nn.Module):
+    """Non-spiking DDPG actor: Linear-ReLU stack then Linear(n_act) -> tanh. obs [B, d] -> action [B, n_act]."""
+
+    action_size: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: Array) -> Array:
+        x = obs
+        for features in self.hidden:
+            x = nn.relu(TorchDense(features)(x))
+        return jnp.tanh(TorchDense(self.action_size)(x))
+
+
+class MLPCritic(nn.Module):
+    """Non-spiking DDPG critic: Linear(d + n_act) ReLU stack then Linear(1). Returns Q of shape [B]."""
+
+    hidden: Sequence[int] = (512, 512)
+
+    @nn.compact
+    def __call__(self, obs: Array, action: Array) -> Array:
+        x = jnp.concatenate([obs, action], axis=-1)
+        for features in self.hidden:
+            x = nn.relu(TorchDense(features)(x))
+        return TorchDense(1)(x)[..., 0]
+
+
+def diagnostics_summary(diagnostics) -> dict[str, Array]:
+    """Flatten a sown "diagnostics" collection into {"Layer/rate": value, ...} (one scalar per layer and kind)."""
+    flat = {}
+    for path, value in jax.tree_util.tree_flatten_with_path(diagnostics)[0]:
+        keys = [getattr(p, "key", getattr(p, "idx", None)) for p in path]
+        keys = [str(k) for k in keys if not isinstance(k, int)]
+        flat["/".join(keys)] = value
+    return flat

@@ -1,0 +1,170 @@
+"""Leaky integrate-and-fire (LIF) and leaky-integrate (LI) neurons (SPEC section 1).
+
+Pure step functions (`lif_step`, `li_step`) and their T-step simulators (`lif_scan`, `li_scan`), split from
+the Flax modules that hold weights (jsnn.networks), as Norse does. Time is the leading axis: an input of
+shape [T, ..., n] is the weighted presynaptic signal x_t of E5 at each step. Every simulation starts from
+zero state (v = 0, i = 0): each environment step is an independent presentation.
+
+The recurrence is elementwise per neuron, so a layer costs one matmul (done by the caller for all T steps
+at once) plus this scan, which is unrolled by default (`unroll=True`): XLA then fuses the whole T-step
+loop into a few kernels instead of launching T iterations (see experiments/bench_snn.py, BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from jsnn.surrogates import SURROGATES, spike_fn, surrogate_grad, surrogate_peak
+
+Array = jax.Array
+
+
+def _check_finite(obj, positive: tuple[str, ...] = (), nonnegative: tuple[str, ...] = ()) -> None:
+    """Validate the float fields of a parameter dataclass; skipped for traced (non-concrete) values."""
+    for field in obj.__dataclass_fields__:
+        value = getattr(obj, field)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        name = f"{type(obj).__name__}.{field}"
+        if not math.isfinite(value):
+            raise ValueError(f"{name} must be finite, got {value!r}")
+        if field in positive and value <= 0:
+            raise ValueError(f"{name} must be > 0, got {value!r}")
+        if field in nonnegative and value < 0:
+            raise ValueError(f"{name} must be >= 0, got {value!r}")
+
+
+@struct.dataclass
+class LIFParameters:
+    """LIF neuron parameters; defaults are SPEC section 1's table (hidden and output layers).
+
+    `surrogate` names the spike function of E3/E6 (see jsnn.surrogates.SURROGATES), `beta` its sharpness.
+    `detach_reset`: **[choice]** False differentiates through the reset of E4; True stops its gradient.
+    """
+
+    tau_syn_inv: float = 200.0
+    tau_mem_inv: float = 100.0
+    v_leak: float = 0.0
+    v_th: float = 1.0
+    v_reset: float = 0.0
+    dt: float = 0.001
+    beta: float = struct.field(pytree_node=False, default=100.0)
+    surrogate: str = struct.field(pytree_node=False, default="superspike")
+    detach_reset: bool = struct.field(pytree_node=False, default=False)
+
+    def __post_init__(self):
+        _check_finite(self, positive=("dt", "beta"), nonnegative=("tau_syn_inv", "tau_mem_inv"))
+        if self.surrogate not in SURROGATES:
+            raise ValueError(f"LIFParameters.surrogate: unknown {self.surrogate!r}; known: {sorted(SURROGATES)}")
+
+
+@struct.dataclass
+class LIParameters:
+    """Leaky-integrate (no spike, no reset) neuron parameters; defaults from SPEC section 1."""
+
+    tau_syn_inv: float = 200.0
+    tau_mem_inv: float = 100.0
+    v_leak: float = 0.0
+    dt: float = 0.001
+
+    def __post_init__(self):
+        _check_finite(self, positive=("dt",), nonnegative=("tau_syn_inv", "tau_mem_inv"))
+
+
+class NeuronState(NamedTuple):
+    """Membrane voltage v and synaptic current i."""
+
+    v: Array
+    i: Array
+
+
+def integrate(v: Array, i: Array, tau_mem_inv, v_leak, dt) -> Array:
+    """E1: v' = v + dt * tau_mem_inv * ((v_leak - v) + i), with the OLD current i."""
+    return v + dt * tau_mem_inv * ((v_leak - v) + i)
+
+
+def fire_and_reset(v_new: Array, params: LIFParameters) -> tuple[Array, Array]:
+    """E3 and E4: z = H(v' - v_th) (surrogate gradient, E6), then v' = (1 - z) v' + z v_reset.
+
+    Returns (z, v' after reset).
+    """
+    z = spike_fn(params.surrogate)(v_new - params.v_th, params.beta)
+    z_reset = jax.lax.stop_gradient(z) if params.detach_reset else z
+    return z, (1.0 - z_reset) * v_new + z_reset * params.v_reset
+
+
+def lif_step(state: NeuronState, x: Array, params: LIFParameters) -> tuple[NeuronState, Array, Array]:
+    """One LIF step, E1-E5 in SPEC order. Returns (new state, spikes z, pre-reset voltage v')."""
+    v_new = integrate(state.v, state.i, params.tau_mem_inv, params.v_leak, params.dt)  # E1
+    i_new = state.i - params.dt * params.tau_syn_inv * state.i  # E2
+    z, v_out = fire_and_reset(v_new, params)  # E3, E4
+    return NeuronState(v_out, i_new + x), z, v_new  # E5
+
+
+def li_step(state: NeuronState, x: Array, params: LIParameters) -> NeuronState:
+    """One leaky-integrate step: E1, E2, E5. Its output is the new voltage v'."""
+    v_new = integrate(state.v, state.i, params.tau_mem_inv, params.v_leak, params.dt)
+    i_new = state.i - params.dt * params.tau_syn_inv * state.i
+    return NeuronState(v_new, i_new + x)
+
+
+def _zero_state(x: Array) -> NeuronState:
+    zeros = jnp.zeros(x.shape[1:], x.dtype)
+    return NeuronState(zeros, zeros)
+
+
+def _check_time_major(x: Array, who: str) -> None:
+    if x.ndim < 1 or x.shape[0] < 1:
+        raise ValueError(f"{who}: input must be time-major [T, ..., n] with T >= 1, got shape {x.shape}")
+
+
+def lif_scan(
+    x: Array,
+    params: LIFParameters = LIFParameters(),
+    *,
+    return_voltages: bool = False,
+    unroll: int | bool = True,
+) -> Array | tuple[Array, Array]:
+    """Simulate a LIF layer for T steps from zero state (E1-E5) with `lax.scan`.
+
+    Args:
+      x: weighted input of E5 at each step, shape [T, ..., n].
+      params: LIF parameters.
+      return_voltages: also return the pre-reset membrane voltages v' of E1 (what the threshold of E3 and
+        the surrogate of E6 see), for diagnostics and plots.
+      unroll: passed to `lax.scan` (True unrolls all T steps, the fastest setting measured).
+
+    Returns:
+      spikes z of shape [T, ..., n] (and the voltages of the same shape if `return_voltages`).
+    """
+    _check_time_major(x, "lif_scan")
+
+    def step(state, x_t):
+        state, z, v_pre = lif_step(state, x_t, params)
+        return state, (z, v_pre)
+
+    _, (spikes, voltages) = jax.lax.scan(step, _zero_state(x), x, unroll=unroll)
+    return (spikes, voltages) if return_voltages else spikes
+
+
+def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bool = True) -> Array:
+    """Simulate a leaky-integrate layer for T steps from zero state (E1, E2, E5); returns voltages [T, ..., n]."""
+    _check_time_major(x, "li_scan")
+
+    def step(state, x_t):
+        state = li_step(state, x_t, params)
+        return state, state.v
+
+    _, voltages = jax.lax.scan(step, _zero_state(x), x, unroll=unroll)
+    return voltages
+
+
+def surrogate_window_fraction(voltages: Array, params: LIFParameters, level: float = 0.1) -> Array:
+    """Fraction of voltages whose surrogate gradient exceeds `level` times its peak (gradient-flow check)."""
+    g = surrogate_grad(params.surrogate)(voltages - params.v_th, params.beta)
+    return jnp.mean(g > level * surrogate_peak(params.surrogate, params.beta))
