@@ -1,0 +1,329 @@
+"""The host loop around the jitted learner: chunks, batched evaluation, logging, checkpoints, resume.
+
+`train_run(config, out_dir)` is what `experiments/train.py` calls. The host only acts between chunks: one
+chunk is `eval_every` environment steps of every seed (one compiled program); after it the actor parameters
+are snapshotted, and every `eval_group` snapshots are evaluated together in one batched rollout (evaluating
+a snapshot later gives exactly the numbers evaluating it at once would: it is a copy of the parameters and
+uses a key derived from its step). Then the best models are updated, a checkpoint is written, and metrics,
+TensorBoard events and the learning curve are refreshed.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import pathlib
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jsnn import config as config_lib
+from jsnn.agents import make_agent
+from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_write_text, save_pytree
+from jsnn.config import TrainConfig
+from jsnn.evaluate import make_evaluator, summarise_bounds
+from jsnn.train import make_train
+
+BOUNDS_FILE = "bounds.npz"
+
+
+class TrainingDiverged(RuntimeError):
+    """NaN or inf in losses or parameters."""
+
+
+class RunDirError(RuntimeError):
+    """The output directory holds a different run, or a resume has nothing to resume."""
+
+
+# ---------------------------------------------------------------------------------------------- bounds
+def load_bounds(path: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
+    """E11 bounds (s_min, s_max) from a bounds.npz file or a run directory that holds one."""
+    path = pathlib.Path(path)
+    file = path / BOUNDS_FILE if path.is_dir() else path
+    if not file.is_file():
+        raise FileNotFoundError(
+            f"no observation bounds at {file}. FS-DDPG's encoder needs the bounds of E11 from a trained DDPG run:"
+            f" run `python experiments/train.py --env <env> --algo ddpg --out runs/ddpg-<env>` first and pass"
+            f" --bounds runs/ddpg-<env>")
+    with np.load(file) as data:
+        if "s_min" not in data or "s_max" not in data:
+            raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
+        return np.asarray(data["s_min"], np.float32), np.asarray(data["s_max"], np.float32)
+
+
+def save_bounds(path: pathlib.Path, **arrays) -> None:
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **{k: np.asarray(v) for k, v in arrays.items()})
+    tmp.replace(path)
+
+
+# ---------------------------------------------------------------------------------------------- setup
+def make_env(config: TrainConfig, num_envs: int | None = None):
+    import envs
+
+    env = envs.make(config.env, solver_iterations=config.solver_iterations, ls_iterations=config.ls_iterations)
+    batched = envs.BatchedEnv(env, num_envs=num_envs or config.envs_per_seed, episode_length=config.episode_length)
+    return env, batched
+
+
+def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force: bool) -> None:
+    """Refuse to mix runs: an existing directory with another config needs --force; --resume needs a run."""
+    cfg_file = out / "config.json"
+    if cfg_file.is_file():
+        existing = json.loads(cfg_file.read_text())
+        if existing != config.to_dict() and not force:
+            changed = sorted(k for k in set(existing) | set(config.to_dict())
+                             if existing.get(k) != config.to_dict().get(k))
+            raise RunDirError(f"{out} holds a different run (fields differ: {changed}); choose another --out or"
+                              f" pass --force to overwrite it")
+        if not resume and not force and (out / "checkpoints" / "LATEST").exists():
+            raise RunDirError(f"{out} already holds this run; pass --resume to continue it or --force to restart")
+    elif resume:
+        raise RunDirError(f"nothing to resume in {out}: no config.json")
+    out.mkdir(parents=True, exist_ok=True)
+    config_lib.save(config, cfg_file)
+
+
+def _finite_per_seed(tree) -> np.ndarray:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+    ok = np.ones(leaves[0].shape[0], bool)
+    for leaf in leaves:
+        if np.issubdtype(leaf.dtype, np.floating):
+            ok &= np.isfinite(leaf.reshape(leaf.shape[0], -1)).all(axis=1)
+    return ok
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: np.stack(xs), *trees)
+
+
+# ---------------------------------------------------------------------------------------------- the run
+@dataclasses.dataclass
+class RunResult:
+    out_dir: pathlib.Path
+    finished: bool
+    steps: int
+    final_eval: dict[str, Any] | None
+
+
+def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
+              resume: bool = False, force: bool = False, max_minutes: float | None = None,
+              progress: bool = True, tensorboard: bool = True) -> RunResult:
+    """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
+
+    Stops cleanly (checkpoint written) once `max_minutes` have passed; `resume=True` continues from the last
+    checkpoint and gives the same numbers as an uninterrupted run.
+    """
+    out = pathlib.Path(out_dir)
+    if config.algo == "fsddpg" and bounds is None:
+        if (out / BOUNDS_FILE).is_file() and resume:
+            bounds = load_bounds(out)
+        else:
+            raise ValueError("FS-DDPG needs observation bounds (E11): pass --bounds with a DDPG run directory or a"
+                             " bounds.npz (train one with `python experiments/train.py --algo ddpg --env "
+                             f"{config.env}`)")
+    prepare_run_dir(out, config, resume, force)
+    if config.algo == "fsddpg":
+        save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
+
+    env, batched = make_env(config)
+    agent = make_agent(config, env.action_size, bounds)
+    trainer = make_train(config, batched, agent)
+    evaluate = make_evaluator(env, agent, config.episode_length)
+    ckpt = CheckpointDir(out)
+    root_key = jax.random.PRNGKey(config.seed)
+    seed_keys = jax.random.split(jax.random.fold_in(root_key, 0), config.seeds)
+    eval_root = jax.random.fold_in(root_key, 1)
+
+    state = trainer.init_seeds(seed_keys)
+    best_actor = jax.tree.map(np.asarray, state.actor)
+    host: dict[str, Any] = {"steps": 0, "best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
+                            "rows": [], "wall_seconds": 0.0}
+    if resume and ckpt.latest() is not None:
+        restored, host = ckpt.restore({"train": state, "best_actor": best_actor})
+        state = jax.tree.map(jnp.asarray, restored["train"])
+        best_actor = restored["best_actor"]
+    elif resume:
+        raise RunDirError(f"nothing to resume in {out}: no checkpoint yet")
+
+    writer = _tensorboard(out) if tensorboard else None
+    bar = _progress(config.total_steps, host["steps"]) if progress else None
+    start = time.time()
+    wall_at_start = host["wall_seconds"]
+    pending: list[tuple[int, Any, dict[str, np.ndarray], float]] = []  # (step, actor params, chunk metrics, sps)
+    steps = host["steps"]
+    finished = steps >= config.total_steps
+    while not finished:
+        end, learn = _next_chunk(config, steps)
+        t0 = time.time()
+        state, metrics = trainer.chunk_seeds(state, (end - steps) // config.envs_per_seed, learn)
+        metrics = jax.tree.map(np.asarray, metrics)
+        sps = (end - steps) * config.seeds / max(time.time() - t0, 1e-9)
+        _check_finite(state, metrics, end)
+        if bar is not None:
+            bar.update(end - steps)
+        steps = end
+        if steps % config.eval_every == 0:
+            pending.append((steps, jax.tree.map(np.asarray, state.actor), metrics, sps))
+        finished = steps >= config.total_steps
+        if pending and (len(pending) >= config.eval_group or finished):
+            rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
+            host["rows"].extend(rows)
+            pending = []
+            host["steps"] = steps
+            host["wall_seconds"] = wall_at_start + time.time() - start
+            ckpt.save(steps, {"train": state, "best_actor": best_actor}, host)
+            _write_metrics(out, host["rows"])
+            _plot_learning_curve(out, host["rows"], config)
+            if writer is not None:
+                _tensorboard_rows(writer, rows)
+            if bar is not None:
+                last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
+                bar.set_postfix(eval_return=f"{np.mean(last):.0f}", sps=f"{sps:.0f}")
+            if max_minutes is not None and not finished and (time.time() - start) / 60.0 >= max_minutes:
+                break
+    if bar is not None:
+        bar.close()
+    if writer is not None:
+        writer.close()
+    if not finished:
+        print(f"paused at step {steps} of {config.total_steps}; continue with --resume")
+        return RunResult(out, False, steps, None)
+
+    final = _final_evaluation(config, evaluate, eval_root, best_actor, host, out, agent)
+    return RunResult(out, True, steps, final)
+
+
+def _next_chunk(config: TrainConfig, steps: int) -> tuple[int, bool]:
+    """The end of the next chunk and whether it learns: chunks end at every eval point and at learning_starts."""
+    next_eval = (steps // config.eval_every + 1) * config.eval_every
+    if steps < config.learning_starts:
+        return min(next_eval, config.learning_starts), False
+    return next_eval, True
+
+
+def _check_finite(state, metrics, step: int) -> None:
+    losses = {k: metrics[k] for k in ("critic_loss", "actor_loss") if k in metrics}
+    for name, values in losses.items():
+        bad = np.flatnonzero(~np.isfinite(values))
+        if bad.size:
+            raise TrainingDiverged(f"non-finite {name} ({values[bad[0]]}) at step {step} in seed {bad[0]}; the last"
+                                   f" good checkpoint is kept")
+    for name, tree in (("actor", state.actor), ("critic", state.critic)):
+        ok = _finite_per_seed(tree)
+        if not ok.all():
+            raise TrainingDiverged(f"non-finite {name} parameters at step {step} in seed {np.flatnonzero(~ok)[0]};"
+                                   f" the last good checkpoint is kept")
+
+
+def _eval_keys(eval_root, step: int, seeds: int, episodes: int):
+    return jax.random.split(jax.random.fold_in(eval_root, step), seeds * episodes).reshape(seeds, episodes, -1)
+
+
+def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):
+    """Evaluate the pending snapshots in one batched rollout; update best models; build metrics rows."""
+    params = _stack([p for _, p, _, _ in pending])  # [G, S, ...]
+    keys = jnp.stack([_eval_keys(eval_root, step, config.seeds, config.eval_episodes) for step, *_ in pending])
+    res = jax.tree.map(np.asarray, evaluate(params, keys))  # [G, S, E]
+    rows = []
+    for g, (step, snap, metrics, sps) in enumerate(pending):
+        for s in range(config.seeds):
+            ret = res.episode_return[g, s]
+            row = {"step": step, "seed": s, "eval_return_mean": float(ret.mean()), "eval_return_std": float(ret.std()),
+                   "eval_length": float(res.length[g, s].mean()), "env_steps_per_s": float(sps)}
+            row.update({k: float(v[s]) for k, v in metrics.items()})
+            rows.append(row)
+            if row["eval_return_mean"] > host["best_return"][s]:
+                host["best_return"][s] = row["eval_return_mean"]
+                host["best_step"][s] = step
+                best_actor = jax.tree.map(lambda b, p: _set_row(b, s, p[s]), best_actor, snap)
+    return rows, best_actor
+
+
+def _set_row(stacked: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
+    out = np.array(stacked, copy=True)
+    out[row] = value
+    return out
+
+
+def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
+    """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz, best models."""
+    keys = _eval_keys(jax.random.fold_in(eval_root, -1), 0, config.seeds, config.final_eval_episodes)
+    res = jax.tree.map(np.asarray, evaluate(best_actor, keys))
+    returns = res.episode_return  # [S, E]
+    final = {
+        "env": config.env, "algo": config.algo, "episodes_per_seed": config.final_eval_episodes,
+        "mean": float(returns.mean()), "std": float(returns.std()),
+        "per_seed_mean": returns.mean(axis=1).tolist(), "per_seed_std": returns.std(axis=1).tolist(),
+        "returns": returns.tolist(), "lengths": res.length.tolist(),
+        "best_step": host["best_step"], "best_eval_return": host["best_return"],
+        "wall_seconds": host["wall_seconds"], "device": jax.devices()[0].device_kind,
+    }
+    atomic_write_text(out / "final_eval.json", json.dumps(final, indent=2) + "\n")
+    stats = {k: np.asarray(v) for k, v in summarise_bounds(res).items()}
+    if config.algo == "ddpg":
+        save_bounds(out / BOUNDS_FILE, **stats)
+    else:
+        save_bounds(out / "observed_bounds.npz", **stats)
+    for s in range(config.seeds):
+        save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
+    print(f"final evaluation ({config.algo}, {config.env}): {final['mean']:.1f} +- {final['std']:.1f} over "
+          f"{returns.size} episodes of {config.seeds} best models")
+    return final
+
+
+# ---------------------------------------------------------------------------------------------- logging
+def _write_metrics(out: pathlib.Path, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        return
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    import io
+
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "metrics.csv", buf.getvalue())
+
+
+def _plot_learning_curve(out: pathlib.Path, rows: list[dict[str, Any]], config: TrainConfig) -> None:
+    from jsnn.plotting import learning_curve_figure
+
+    fig = learning_curve_figure({config.algo: rows}, title=f"{config.algo} on {config.env}")
+    tmp = out / ".learning_curve.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    tmp.replace(out / "learning_curve.png")
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def _tensorboard(out: pathlib.Path):
+    from tensorboardX import SummaryWriter
+
+    return SummaryWriter(str(out / "tensorboard"))
+
+
+def _tensorboard_rows(writer, rows) -> None:
+    by_step: dict[int, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_step.setdefault(r["step"], []).append(r)
+    for step, rs in sorted(by_step.items()):
+        for key in rs[0]:
+            if key in ("step", "seed"):
+                continue
+            vals = [r[key] for r in rs if isinstance(r.get(key), float) and math.isfinite(r[key])]
+            if vals:
+                writer.add_scalar(key, float(np.mean(vals)), step)
+    writer.flush()
+
+
+def _progress(total: int, initial: int):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, desc="train (per seed)")

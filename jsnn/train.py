@@ -1,0 +1,172 @@
+"""The jitted learner: `make_train(config, env, agent)` returns pure functions over an explicit `TrainState`.
+
+Everything below is for ONE seed; the host vmaps over seeds (`Trainer.init_seeds`, `Trainer.chunk`), so five
+seeds are one program. A chunk is a `lax.scan` of vector steps: `envs_per_seed` environments step together,
+their transitions enter replay, then `updates_per_step` updates run (each: one critic update, one actor
+update, Polyak averaging; SPEC section 4). With updates_per_step == envs_per_seed this keeps the study's one
+update per environment step and its batch size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from jsnn import losses
+from jsnn.agents import Agent
+from jsnn.config import TrainConfig
+from jsnn.exploration import NoiseParams, noise_init, noise_reset, noise_sample
+from jsnn.replay import ReplayBuffer, Transition, replay_add, replay_init, replay_sample
+
+Params = Any
+
+
+@struct.dataclass
+class TrainState:
+    """The whole state of one seed's training run (a pytree; checkpointed as is)."""
+
+    actor: Params
+    critic: Params
+    target_actor: Params
+    target_critic: Params
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    replay: ReplayBuffer
+    env_state: Any  # batched envs.State, [envs_per_seed, ...]
+    noise: jax.Array  # exploration noise state [envs_per_seed, n_act]
+    key: jax.Array
+    steps: jax.Array  # environment steps taken so far (this seed)
+    updates: jax.Array  # gradient updates so far
+
+
+@dataclasses.dataclass(frozen=True)
+class Trainer:
+    """Pure, jit-able pieces of training (per seed) and their seed-vmapped, jitted forms."""
+
+    config: TrainConfig
+    env: Any  # batched env (envs.BatchedEnv) with envs_per_seed environments
+    agent: Agent
+    optimizer: optax.GradientTransformation
+    noise_params: NoiseParams
+
+    # ---- one seed -------------------------------------------------------------------------------
+    def init(self, key: jax.Array) -> TrainState:
+        k_net, k_env, key = jax.random.split(key, 3)
+        actor, critic = self.agent.init(k_net, self.env.observation_size)
+        env_state = self.env.reset(k_env)
+        example = Transition(
+            obs=jnp.zeros((self.env.observation_size,), jnp.float32),
+            action=jnp.zeros(self.agent.representation_shape(), jnp.float32),
+            reward=jnp.zeros((), jnp.float32),
+            next_obs=jnp.zeros((self.env.observation_size,), jnp.float32),
+            terminated=jnp.zeros((), jnp.float32),
+        )
+        return TrainState(
+            actor=actor, critic=critic, target_actor=actor, target_critic=critic,
+            actor_opt=self.optimizer.init(actor), critic_opt=self.optimizer.init(critic),
+            replay=replay_init(self.config.replay_capacity, example), env_state=env_state,
+            noise=noise_init(self.config.envs_per_seed, self.agent.action_size), key=key,
+            steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32),
+        )
+
+    def update(self, state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One critic update (E15, E16), one actor update (E17) against the updated critic, then E18."""
+        cfg, agent = self.config, self.agent
+        batch = replay_sample(state.replay, key, cfg.batch_size)
+        target = losses.td_target(agent, state.target_actor, state.target_critic, batch, cfg.gamma)
+        (c_loss, c_aux), c_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
+            state.critic, agent, batch, target)
+        c_updates, critic_opt = self.optimizer.update(c_grads, state.critic_opt, state.critic)
+        critic = optax.apply_updates(state.critic, c_updates)
+        (a_loss, a_aux), a_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+            state.actor, agent, critic, batch.obs)
+        a_updates, actor_opt = self.optimizer.update(a_grads, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, a_updates)
+        state = state.replace(
+            actor=actor, critic=critic, actor_opt=actor_opt, critic_opt=critic_opt,
+            target_actor=losses.polyak(actor, state.target_actor, cfg.tau),
+            target_critic=losses.polyak(critic, state.target_critic, cfg.tau),
+            updates=state.updates + 1,
+        )
+        metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_aux, **a_aux}
+        return state, metrics
+
+    def vector_step(self, state: TrainState, random_actions: bool) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Act in all envs_per_seed environments, store the transitions. Random uniform actions in [-1, 1]
+        before learning_starts; afterwards the policy plus exploration noise."""
+        key, k_act, k_noise = jax.random.split(state.key, 3)
+        obs = state.env_state.obs
+        n = self.config.envs_per_seed
+        noise = state.noise
+        if random_actions:
+            action = jax.random.uniform(k_act, (n, self.agent.action_size), minval=-1.0, maxval=1.0)
+            rep = self.agent.random_representation(action)
+        else:
+            _, rep = self.agent.act(state.actor, obs)
+            noise, sample = noise_sample(k_noise, noise, self.noise_params)
+            action, rep = self.agent.explore(rep, sample)
+        env_state = self.env.step(state.env_state, action)
+        info = env_state.info
+        transition = Transition(obs=obs, action=rep, reward=env_state.reward, next_obs=info["final_obs"],
+                                terminated=env_state.done)
+        episode_done = info["episode_done"]
+        state = state.replace(
+            replay=replay_add(state.replay, transition), env_state=env_state,
+            noise=noise_reset(noise, episode_done), key=key, steps=state.steps + n,
+        )
+        metrics = {
+            "episodes": jnp.sum(episode_done),
+            "train_return_sum": jnp.sum(episode_done * env_state.metrics["completed_return"]),
+        }
+        return state, metrics
+
+    def chunk(self, state: TrainState, num_vector_steps: int, learn: bool) -> tuple[TrainState, dict[str, jax.Array]]:
+        """`num_vector_steps` vector steps as one lax.scan; with `learn`, updates_per_step updates after each
+        (policy actions), else random warm-up actions and no updates. Returns chunk-averaged metrics."""
+
+        def body(state, _):
+            state, step_metrics = self.vector_step(state, random_actions=not learn)
+            if not learn:
+                return state, step_metrics
+            keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
+            state, update_metrics = jax.lax.scan(self.update, state, keys)
+            return state, {**step_metrics, **jax.tree.map(jnp.mean, update_metrics)}
+
+        state, metrics = jax.lax.scan(body, state, None, length=num_vector_steps)
+        episodes = jnp.sum(metrics.pop("episodes"))
+        returns = jnp.sum(metrics.pop("train_return_sum"))
+        out = jax.tree.map(jnp.mean, metrics)
+        out["train_episodes"] = episodes
+        out["train_return"] = jnp.where(episodes > 0, returns / jnp.maximum(episodes, 1), jnp.nan)
+        return state, out
+
+    # ---- all seeds, jitted ------------------------------------------------------------------------
+    @functools.cached_property
+    def init_seeds(self) -> Callable[[jax.Array], TrainState]:
+        """keys [S, 2] -> TrainState with a leading seed axis."""
+        return jax.jit(jax.vmap(self.init))
+
+    @functools.cached_property
+    def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
+        """(state [S, ...], num_vector_steps, learn) -> (state, metrics [S]); the state's buffers are donated."""
+        fn = lambda state, n, learn: jax.vmap(lambda s: self.chunk(s, n, learn))(state)
+        return jax.jit(fn, static_argnums=(1, 2), donate_argnums=(0,))
+
+
+def make_noise_params(config: TrainConfig) -> NoiseParams:
+    return NoiseParams(sigma=config.noise_sigma, theta=config.noise_theta, mu=config.noise_mu, dt=config.noise_dt,
+                       kind=config.noise)
+
+
+def make_train(config: TrainConfig, env, agent: Agent) -> Trainer:
+    """The learner for `config` on a batched env (envs_per_seed environments) with `agent`."""
+    if getattr(env, "num_envs", config.envs_per_seed) != config.envs_per_seed:
+        raise ValueError(f"env has {env.num_envs} environments but config.envs_per_seed={config.envs_per_seed}")
+    optimizer = losses.torch_rmsprop(config.learning_rate, config.rmsprop_decay, config.rmsprop_eps)
+    return Trainer(config, env, agent, optimizer, make_noise_params(config))
