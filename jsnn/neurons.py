@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from jsnn.surrogates import SURROGATES, spike_fn, surrogate_grad, surrogate_peak
@@ -28,6 +29,8 @@ def _check_finite(obj, positive: tuple[str, ...] = (), nonnegative: tuple[str, .
     """Validate the float fields of a parameter dataclass; skipped for traced (non-concrete) values."""
     for field in obj.__dataclass_fields__:
         value = getattr(obj, field)
+        if isinstance(value, (np.floating, np.integer)):
+            value = value.item()  # NumPy scalars are checked too (np.float32 is no Python float)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             continue
         name = f"{type(obj).__name__}.{field}"

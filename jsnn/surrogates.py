@@ -33,7 +33,8 @@ def triangle_grad(x: Array, beta: float) -> Array:
 
 
 def _heaviside(x: Array) -> Array:
-    """E3: H(x) = 1 if x > 0 else 0, in the dtype of x."""
+    """E3: H(x) = 1 if x > 0 else 0, in the dtype of x (a Python scalar x gives a float32 array)."""
+    x = jnp.asarray(x)
     return (x > 0).astype(x.dtype)
 
 
@@ -91,5 +92,9 @@ def surrogate_grad(name: str) -> Callable[[Array, float], Array]:
 
 
 def surrogate_peak(name: str, beta: float) -> float:
-    """Maximum of the pseudo-derivative (reached at x = 0) of surrogate `name`."""
-    return float(surrogate_grad(name)(jnp.zeros(()), beta))
+    """Maximum of the pseudo-derivative (reached at x = 0) of surrogate `name`.
+
+    Evaluated at compile time so that it is a Python float also while a caller is being traced by jit.
+    """
+    with jax.ensure_compile_time_eval():
+        return float(surrogate_grad(name)(jnp.zeros(()), beta))
