@@ -1,0 +1,117 @@
+"""Parity of envs (MJX, float32) with Gymnasium v4's CPU MuJoCo (float64), SPEC section 5, issue 3.
+
+One compiled program per robot (envs.parity.make_rollout_fn) runs, as one batch:
+  0: free-running from the same start with the same actions as Gymnasium,
+  1: resynced to Gymnasium's state before every step (one-step parity at 60 states; immune to chaos),
+  2: the identity PhysicsVariant (mj_setConst'ed copy) with the same actions,
+  3: a perturbed variant with the same actions,
+  4/5: zero actions on the base model / a 3x heavier torso.
+Actions are U(-1.2, 1.2), so clipping to the ctrlrange and the raw-action control cost are exercised.
+
+Measured (CPU, caps iterations=4 / ls_iterations=8, identical with MuJoCo's 100/50):
+  Hopper: resync obs rel err ~2e-6, reward ~3e-7; free-running 60 steps ~6e-6.
+  HalfCheetah: resync obs ~5e-5, reward ~1e-6; free-running ~1e-5..5e-4 over 15-35 steps depending on the start, then float32 chaos
+  (1e-2 by step 45; float64 MJX stays at 1e-7 over 60 steps, so this is rounding, not a model error).
+"""
+
+import warnings
+
+import numpy as np
+import pytest
+import jax
+
+import envs
+from envs.core import put_model
+from envs.parity import gymnasium_rollout, make_rollout_fn
+
+T = 60
+TOL = 5e-4  # |mjx - gym| <= TOL * (1 + |gym|): ~10x the measured error, far below a wrong frame skip
+FREE_STEPS = {"hopper": T, "halfcheetah": 15}
+PERTURBED = {"hopper": envs.PhysicsVariant(friction=0.5), "halfcheetah": envs.PhysicsVariant(stiffness=0.1)}
+
+
+def _rel_err(a, b):
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    return np.abs(a - b) / (1.0 + np.abs(b))
+
+
+@pytest.fixture(scope="module", params=["hopper", "halfcheetah"])
+def parity(request):
+    name = request.param
+    env = envs.make(name)
+    rng = np.random.default_rng(123)
+    actions = rng.uniform(-1.2, 1.2, (T, env.action_size)).astype(np.float32)
+    qpos0, qvel0 = map(np.asarray, env.sample_initial_state(jax.random.PRNGKey(7)))
+    ref = gymnasium_rollout(env, qpos0, qvel0, actions)
+
+    models = [env.mjx_model, env.mjx_model,
+              put_model(envs.perturbed_mj_model(env, envs.PhysicsVariant())),
+              put_model(envs.perturbed_mj_model(env, PERTURBED[name])),
+              env.mjx_model,
+              put_model(envs.perturbed_mj_model(env, envs.PhysicsVariant(torso_mass=3.0)))]
+    model = envs.stack_models(models)
+    B = len(models)
+    qpos = np.broadcast_to(qpos0, (B, T, env.mj_model.nq)).copy()
+    qvel = np.broadcast_to(qvel0, (B, T, env.mj_model.nv)).copy()
+    qpos[1], qvel[1] = ref["qpos"], ref["qvel"]
+    acts = np.broadcast_to(actions, (B, T, env.action_size)).copy()
+    acts[4:] = 0.0
+    resync = np.array([False, True, False, False, False, False])
+    out = make_rollout_fn(env)(qpos.astype(np.float32), qvel.astype(np.float32), acts, resync, model)
+    out = jax.tree.map(np.asarray, out)
+    return name, env, actions, ref, out
+
+
+def test_dt_and_frame_skip_match_gymnasium(parity):
+    import gymnasium as gym
+    name, env, *_ = parity
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        u = gym.make(env.spec.gym_id).unwrapped
+    assert env.frame_skip == u.frame_skip
+    assert env.dt == pytest.approx(u.dt, rel=1e-12)
+    assert env.dt == pytest.approx({"hopper": 4 * 0.002, "halfcheetah": 5 * 0.01}[name])
+    assert env.observation_size == u.observation_space.shape[0]
+    assert env.action_size == u.action_space.shape[0]
+
+
+def test_resynced_steps_match_gymnasium(parity):
+    name, env, actions, ref, out = parity
+    obs_err = _rel_err(out["obs"][1], ref["obs"]).max()
+    rew_err = _rel_err(out["reward"][1], ref["reward"]).max()
+    xv_err = _rel_err(out["x_velocity"][1], ref["x_velocity"]).max()
+    print(f"{name}: resync max rel err obs {obs_err:.2e} reward {rew_err:.2e} x_vel {xv_err:.2e}")
+    assert obs_err < TOL and rew_err < TOL and xv_err < TOL
+    np.testing.assert_array_equal(out["done"][1] > 0, ref["terminated"])
+
+
+def test_free_running_matches_gymnasium(parity):
+    name, env, actions, ref, out = parity
+    n = FREE_STEPS[name]
+    obs_err = _rel_err(out["obs"][0][:n], ref["obs"][:n]).max()
+    rew_err = _rel_err(out["reward"][0][:n], ref["reward"][:n]).max()
+    print(f"{name}: free-running {n} steps max rel err obs {obs_err:.2e} reward {rew_err:.2e}")
+    assert obs_err < TOL and rew_err < TOL
+    np.testing.assert_array_equal(out["done"][0][:n] > 0, ref["terminated"][:n])
+
+
+def test_ctrl_cost_uses_raw_action(parity):
+    name, env, actions, ref, out = parity
+    expected = -env.spec.ctrl_cost_weight * np.sum(np.square(actions.astype(np.float64)), axis=-1)
+    assert np.abs(actions).max() > 1.0  # some actions were clipped for the simulator
+    np.testing.assert_allclose(out["reward_ctrl"][1], expected, rtol=1e-5, atol=1e-7)
+
+
+def test_identity_variant_equals_base_model(parity):
+    name, env, actions, ref, out = parity
+    for key in ("obs", "reward", "qpos", "qvel"):
+        np.testing.assert_allclose(out[key][2], out[key][0], rtol=0, atol=1e-6, err_msg=key)
+
+
+def test_perturbed_variants_differ(parity):
+    name, env, actions, ref, out = parity
+    assert np.abs(out["obs"][3] - out["obs"][0]).max() > 1e-2  # friction / stiffness variant
+    # zero actions: the 3x heavier torso sinks faster (torso height qpos[1])
+    z_base, z_heavy = out["qpos"][4][:, 1], out["qpos"][5][:, 1]
+    assert np.abs(z_heavy - z_base).max() > 1e-3
+    assert z_heavy[:20].mean() < z_base[:20].mean()
