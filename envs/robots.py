@@ -165,7 +165,8 @@ ROBOTS: Dict[str, RobotSpec] = {
         obs_fn=obs_qpos2_qvel, healthy_fn=healthy_ant, x_fn=x_from_torso_xpos,
         forward_reward_weight=1.0, ctrl_cost_weight=0.5, healthy_reward=1.0,
         qpos_noise_scale=0.1, qvel_noise_scale=0.1, qvel_noise="normal",
-        description="5 x 0.01 s (RK4); obs qpos[2:] (13) + qvel (14) = 27 (no contact forces)",
+        description="5 x 0.01 s (RK4); obs qpos[2:] (13) + qvel (14) = 27 (no contact forces). "
+                    "NOT parity-checked: MJX contacts deviate from CPU MuJoCo at some states",
     ),
     "inverted_pendulum": RobotSpec(
         name="inverted_pendulum", gym_id="InvertedPendulum-v4", xml_file="inverted_pendulum.xml",
