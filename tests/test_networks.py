@@ -48,7 +48,7 @@ def _layers(params):
 
 @pytest.fixture(scope="module")
 def nets():
-    obs = jax.random.uniform(jax.random.PRNGKey(0), (B, D), minval=S_MIN, maxval=S_MAX)
+    obs = jnp.asarray(np.random.default_rng(0).uniform(S_MIN, S_MAX, (B, D)).astype(np.float32))  # within bounds
     spikes = jax.jit(lambda o: encode_min_max(o, S_MIN, S_MAX, unroll=1))(obs)  # realistic encoded input
     actor, critic = SpikingActor(N_ACT, unroll=1), SpikingCritic(unroll=1)
     # parameters do not depend on T or B: initialise on a [1, 1, .] input (much cheaper to compile)

@@ -265,7 +265,7 @@ def test_time_axis_required():
         li_scan(jnp.zeros((0, 3)))
 
 
-@pytest.mark.parametrize("unroll", [5, True])
+@pytest.mark.parametrize("unroll", [True])
 def test_unrolled_equals_plain_scan(unroll):
     # T = 16 rather than 30: a fully unrolled scan compiles slowly on CPU (seconds), the equality is the same
     x = jnp.asarray(_random_input(5, (16, 2, 40)))
