@@ -57,7 +57,7 @@ class Agent:
         obs = jnp.zeros((1, obs_size), jnp.float32)
         actor_params = self.actor.init(k_actor, self._state_input(obs))["params"]
         _, rep = self.act(actor_params, obs)
-        critic_params = self.critic.init(k_critic, self._state_input(obs), rep)["params"]
+        critic_params = self.critic.init(k_critic, self._state_input(obs), self._critic_action(rep))["params"]
         return actor_params, critic_params
 
     def act(self, actor_params: Params, obs: Array) -> tuple[Array, Array]:

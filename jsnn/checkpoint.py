@@ -38,13 +38,20 @@ def atomic_write_text(path: pathlib.Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _flat_leaves(tree: Any) -> dict[str, np.ndarray]:
+    """The non-empty leaves of a pytree keyed by position (orbax refuses zero-size arrays, which mjx.Data has;
+    those carry no data and are rebuilt from the template on restore)."""
+    leaves = jax.tree_util.tree_leaves(tree)
+    return {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves) if np.size(x) > 0}
+
+
 def save_pytree(path: pathlib.Path, tree: Any) -> None:
     """Save a pytree of arrays with orbax (blocking)."""
     path = pathlib.Path(path).absolute()
     if path.exists():
         shutil.rmtree(path)
     ckptr = ocp.StandardCheckpointer()
-    ckptr.save(path, jax.tree.map(np.asarray, tree))
+    ckptr.save(path, _flat_leaves(tree))
     ckptr.wait_until_finished()
 
 
@@ -53,9 +60,16 @@ def restore_pytree(path: pathlib.Path, like: Any) -> Any:
     path = pathlib.Path(path).absolute()
     if not path.exists():
         raise CheckpointError(f"checkpoint not found: {path}")
-    abstract = jax.tree.map(lambda x: jax.ShapeDtypeStruct(np.shape(x), np.asarray(x).dtype), like)
-    restored = ocp.StandardCheckpointer().restore(path, abstract)
-    return jax.tree.map(lambda r, x: np.asarray(r, dtype=np.asarray(x).dtype), restored, like)
+    template = _flat_leaves(like)
+    abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in template.items()}
+    try:
+        restored = ocp.StandardCheckpointer().restore(path, abstract)
+    except (ValueError, KeyError) as e:
+        raise CheckpointError(f"checkpoint {path} does not match this run's state: {e}") from None
+    leaves, treedef = jax.tree_util.tree_flatten(like)
+    out = [np.asarray(restored[f"leaf_{i:05d}"], dtype=np.asarray(x).dtype) if np.size(x) > 0 else np.asarray(x)
+           for i, x in enumerate(leaves)]
+    return jax.tree_util.tree_unflatten(treedef, out)
 
 
 class CheckpointDir:

@@ -159,17 +159,16 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     steps = host["steps"]
     finished = steps >= config.total_steps
     while not finished:
-        end, learn = _next_chunk(config, steps)
+        end = steps + config.eval_every
         t0 = time.time()
-        state, metrics = trainer.chunk_seeds(state, (end - steps) // config.envs_per_seed, learn)
+        state, metrics = trainer.chunk_seeds(state, config.eval_every // config.envs_per_seed)
         metrics = jax.tree.map(np.asarray, metrics)
         sps = (end - steps) * config.seeds / max(time.time() - t0, 1e-9)
         _check_finite(state, metrics, end)
         if bar is not None:
             bar.update(end - steps)
         steps = end
-        if steps % config.eval_every == 0:
-            pending.append((steps, jax.tree.map(np.asarray, state.actor), metrics, sps))
+        pending.append((steps, jax.tree.map(np.asarray, state.actor), metrics, sps))
         finished = steps >= config.total_steps
         if pending and (len(pending) >= config.eval_group or finished):
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
@@ -199,14 +198,6 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     return RunResult(out, True, steps, final)
 
 
-def _next_chunk(config: TrainConfig, steps: int) -> tuple[int, bool]:
-    """The end of the next chunk and whether it learns: chunks end at every eval point and at learning_starts."""
-    next_eval = (steps // config.eval_every + 1) * config.eval_every
-    if steps < config.learning_starts:
-        return min(next_eval, config.learning_starts), False
-    return next_eval, True
-
-
 def _check_finite(state, metrics, step: int) -> None:
     losses = {k: metrics[k] for k in ("critic_loss", "actor_loss") if k in metrics}
     for name, values in losses.items():
@@ -225,11 +216,27 @@ def _eval_keys(eval_root, step: int, seeds: int, episodes: int):
     return jax.random.split(jax.random.fold_in(eval_root, step), seeds * episodes).reshape(seeds, episodes, -1)
 
 
+def _evaluate_slots(config, evaluate, params_slots: list, key_slots: list):
+    """Evaluate parameter sets in calls of exactly `eval_group` slots (padding the last call), so one compiled
+    evaluator serves every evaluation of the run. Slot g holds [S] parameter sets and keys [S, E, 2]; returns
+    the EpisodeResult [len(params_slots), S, E]."""
+    g = config.eval_group
+    results = []
+    for start in range(0, len(params_slots), g):
+        ps = params_slots[start:start + g]
+        ks = key_slots[start:start + g]
+        n = len(ps)
+        ps = ps + [ps[-1]] * (g - n)
+        ks = ks + [ks[-1]] * (g - n)
+        res = jax.tree.map(np.asarray, evaluate(_stack(ps), jnp.stack(ks)))
+        results.append(jax.tree.map(lambda x: x[:n], res))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+
+
 def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):
     """Evaluate the pending snapshots in one batched rollout; update best models; build metrics rows."""
-    params = _stack([p for _, p, _, _ in pending])  # [G, S, ...]
-    keys = jnp.stack([_eval_keys(eval_root, step, config.seeds, config.eval_episodes) for step, *_ in pending])
-    res = jax.tree.map(np.asarray, evaluate(params, keys))  # [G, S, E]
+    res = _evaluate_slots(config, evaluate, [p for _, p, _, _ in pending],
+                          [_eval_keys(eval_root, step, config.seeds, config.eval_episodes) for step, *_ in pending])
     rows = []
     for g, (step, snap, metrics, sps) in enumerate(pending):
         for s in range(config.seeds):
@@ -253,9 +260,14 @@ def _set_row(stacked: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
 
 def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz, best models."""
-    keys = _eval_keys(jax.random.fold_in(eval_root, -1), 0, config.seeds, config.final_eval_episodes)
-    res = jax.tree.map(np.asarray, evaluate(best_actor, keys))
-    returns = res.episode_return  # [S, E]
+    e = config.eval_episodes
+    slots = -(-config.final_eval_episodes // e)
+    final_root = jax.random.fold_in(eval_root, 2**31 - 1)
+    res = _evaluate_slots(config, evaluate, [best_actor] * slots,
+                          [_eval_keys(final_root, j, config.seeds, e) for j in range(slots)])  # [slots, S, E]
+    res = jax.tree.map(lambda x: np.moveaxis(x, 0, 1).reshape((config.seeds, slots * e) + x.shape[3:])
+                       [:, :config.final_eval_episodes], res)
+    returns = res.episode_return  # [S, final_eval_episodes]
     final = {
         "env": config.env, "algo": config.algo, "episodes_per_seed": config.final_eval_episodes,
         "mean": float(returns.mean()), "std": float(returns.std()),

@@ -45,6 +45,9 @@ class TrainState:
     updates: jax.Array  # gradient updates so far
 
 
+_LEARNED_FIELDS = ("actor", "critic", "target_actor", "target_critic", "actor_opt", "critic_opt", "updates")
+
+
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     """Pure, jit-able pieces of training (per seed) and their seed-vmapped, jitted forms."""
@@ -97,20 +100,19 @@ class Trainer:
         metrics = {"critic_loss": c_loss, "actor_loss": a_loss, **c_aux, **a_aux}
         return state, metrics
 
-    def vector_step(self, state: TrainState, random_actions: bool) -> tuple[TrainState, dict[str, jax.Array]]:
-        """Act in all envs_per_seed environments, store the transitions. Random uniform actions in [-1, 1]
-        before learning_starts; afterwards the policy plus exploration noise."""
+    def vector_step(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """Act in all envs_per_seed environments and store the transitions: uniform random actions in [-1, 1]
+        while steps < learning_starts, the policy plus exploration noise afterwards."""
         key, k_act, k_noise = jax.random.split(state.key, 3)
         obs = state.env_state.obs
         n = self.config.envs_per_seed
-        noise = state.noise
-        if random_actions:
-            action = jax.random.uniform(k_act, (n, self.agent.action_size), minval=-1.0, maxval=1.0)
-            rep = self.agent.random_representation(action)
-        else:
-            _, rep = self.agent.act(state.actor, obs)
-            noise, sample = noise_sample(k_noise, noise, self.noise_params)
-            action, rep = self.agent.explore(rep, sample)
+        warmup = state.steps < self.config.learning_starts
+        random_action = jax.random.uniform(k_act, (n, self.agent.action_size), minval=-1.0, maxval=1.0)
+        _, rep = self.agent.act(state.actor, obs)
+        noise, sample = noise_sample(k_noise, state.noise, self.noise_params)
+        policy_action, policy_rep = self.agent.explore(rep, sample)
+        action = jnp.where(warmup, random_action, policy_action)
+        rep = jnp.where(warmup, self.agent.random_representation(random_action), policy_rep)
         env_state = self.env.step(state.env_state, action)
         info = env_state.info
         transition = Transition(obs=obs, action=rep, reward=env_state.reward, next_obs=info["final_obs"],
@@ -126,22 +128,32 @@ class Trainer:
         }
         return state, metrics
 
-    def chunk(self, state: TrainState, num_vector_steps: int, learn: bool) -> tuple[TrainState, dict[str, jax.Array]]:
-        """`num_vector_steps` vector steps as one lax.scan; with `learn`, updates_per_step updates after each
-        (policy actions), else random warm-up actions and no updates. Returns chunk-averaged metrics."""
+    def learn(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        """updates_per_step updates (`update`) in a lax.scan."""
+        keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
+        state, metrics = jax.lax.scan(self.update, state, keys)
+        return state, jax.tree.map(jnp.mean, metrics)
+
+    def chunk(self, state: TrainState, num_vector_steps: int) -> tuple[TrainState, dict[str, jax.Array]]:
+        """`num_vector_steps` vector steps as one lax.scan, each followed by `learn` once the steps taken
+        reach learning_starts (before that, the update is skipped). Returns chunk-averaged metrics; update
+        metrics average over the vector steps that learned (NaN if none did)."""
 
         def body(state, _):
-            state, step_metrics = self.vector_step(state, random_actions=not learn)
-            if not learn:
-                return state, step_metrics
-            keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
-            state, update_metrics = jax.lax.scan(self.update, state, keys)
-            return state, {**step_metrics, **jax.tree.map(jnp.mean, update_metrics)}
+            state, step_metrics = self.vector_step(state)
+            learning = state.steps > self.config.learning_starts
+            learned, update_metrics = self.learn(state)
+            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(learning, a, b), new, old)
+            state = state.replace(**{f: keep(getattr(learned, f), getattr(state, f)) for f in _LEARNED_FIELDS})
+            return state, {**step_metrics, **update_metrics, "learning": learning}
 
         state, metrics = jax.lax.scan(body, state, None, length=num_vector_steps)
+        learning = metrics.pop("learning")
         episodes = jnp.sum(metrics.pop("episodes"))
         returns = jnp.sum(metrics.pop("train_return_sum"))
-        out = jax.tree.map(jnp.mean, metrics)
+        count = jnp.sum(learning)
+        out = jax.tree.map(lambda m: jnp.where(count > 0, jnp.sum(m * learning) / jnp.maximum(count, 1), jnp.nan),
+                           metrics)
         out["train_episodes"] = episodes
         out["train_return"] = jnp.where(episodes > 0, returns / jnp.maximum(episodes, 1), jnp.nan)
         return state, out
@@ -154,9 +166,9 @@ class Trainer:
 
     @functools.cached_property
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
-        """(state [S, ...], num_vector_steps, learn) -> (state, metrics [S]); the state's buffers are donated."""
-        fn = lambda state, n, learn: jax.vmap(lambda s: self.chunk(s, n, learn))(state)
-        return jax.jit(fn, static_argnums=(1, 2), donate_argnums=(0,))
+        """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
+        fn = lambda state, n: jax.vmap(lambda s: self.chunk(s, n))(state)
+        return jax.jit(fn, static_argnums=(1,), donate_argnums=(0,))
 
 
 def make_noise_params(config: TrainConfig) -> NoiseParams:

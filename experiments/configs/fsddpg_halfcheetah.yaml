@@ -1,0 +1,18 @@
+# FS-DDPG on HalfCheetah: SPEC section 4 table (study hyperparameters), protocol of 1M steps x 5 seeds.
+env: halfcheetah
+algo: fsddpg
+batch_size: 100
+gamma: 0.99
+learning_starts: 10000
+learning_rate: 1.0e-3
+buffer_size: 1000000
+tau: 0.005
+noise: ou
+noise_sigma: 0.2
+noise_theta: 0.15
+noise_mu: 0.0
+t_sim: 30
+eval_every: 10000
+eval_episodes: 5
+total_steps: 1000000
+seeds: 5

@@ -1,0 +1,96 @@
+"""Train DDPG or FS-DDPG: `python experiments/train.py --env hopper [--algo fsddpg] [--seeds 5] [--steps 1000000]`.
+
+The study's hyperparameters for (algo, env) come from experiments/configs/<algo>_<env>.yaml; `--config FILE`
+(YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
+`envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
+update per environment step, 40x fewer sequential environment steps); on a CPU it defaults to 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+GPU_ENVS_PER_SEED = 40
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", required=True, help="hopper or halfcheetah (or any robot of envs.ROBOTS)")
+    p.add_argument("--algo", default="fsddpg", choices=["fsddpg", "ddpg"])
+    p.add_argument("--seeds", type=int, help="number of seeds (vmapped); default from the config (5)")
+    p.add_argument("--steps", type=int, help="environment steps per seed; default from the config (1M)")
+    p.add_argument("--out", help="run directory (default runs/<algo>-<env>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    p.add_argument("--force", action="store_true", help="overwrite a different run in --out")
+    p.add_argument("--config", help="YAML or JSON file overriding config fields")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config field")
+    p.add_argument("--bounds", help="FS-DDPG: a DDPG run directory or bounds.npz with the encoder bounds (E11)")
+    p.add_argument("--quick", action="store_true",
+                   help="laptop mode: 2 seeds, 20k steps, evaluation every 5k steps, 3 episodes")
+    p.add_argument("--max-minutes", type=float, help="stop cleanly after this long (resume with --resume)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p.parse_args(argv)
+
+
+def build_config(args):
+    import jax
+
+    from jsnn import config as config_lib
+
+    overrides = []
+    if args.quick:
+        overrides += ["seeds=2", "total_steps=20000", "eval_every=5000", "eval_episodes=3", "final_eval_episodes=3",
+                      "learning_starts=1000", "eval_group=2"]
+    if args.seeds is not None:
+        overrides.append(f"seeds={args.seeds}")
+    if args.steps is not None:
+        overrides.append(f"total_steps={args.steps}")
+    explicit = {kv.split("=", 1)[0].strip() for kv in args.set}
+    if args.config:
+        explicit |= set(config_lib.read_file(args.config))
+    if "envs_per_seed" not in explicit and jax.default_backend() == "gpu":
+        overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
+    env = args.env.lower()
+    return config_lib.load(args.algo, env, args.config, overrides + args.set, preset=config_lib.preset_path(
+        args.algo, env).is_file())
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from jsnn.config import ConfigError
+
+    try:
+        config = build_config(args)
+    except ConfigError as e:
+        print(f"config error: {e}", file=sys.stderr)
+        return 2
+    from jsnn.run import RunDirError, TrainingDiverged, load_bounds, train_run
+
+    out = pathlib.Path(args.out or f"runs/{config.algo}-{config.env}")
+    bounds = None
+    if config.algo == "fsddpg":
+        if args.bounds:
+            bounds = load_bounds(args.bounds)
+        elif not (args.resume and (out / "bounds.npz").is_file()):
+            print("FS-DDPG needs the encoder's observation bounds (SPEC E11) from a trained DDPG run:\n"
+                  f"  python experiments/train.py --env {config.env} --algo ddpg --out runs/ddpg-{config.env}\n"
+                  f"  python experiments/train.py --env {config.env} --bounds runs/ddpg-{config.env}",
+                  file=sys.stderr)
+            return 2
+    print(f"training {config.algo} on {config.env}: {config.seeds} seeds x {config.total_steps} steps, "
+          f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step -> {out}")
+    try:
+        result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
+                           max_minutes=args.max_minutes, progress=not args.no_progress)
+    except (RunDirError, TrainingDiverged, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    return 0 if result.finished else 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())
