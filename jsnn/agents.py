@@ -42,13 +42,14 @@ class Agent:
     spiking: bool
     encoder: EncoderParameters | None = None
     bounds: tuple[Array, Array] | None = None
+    unroll: int | bool = True  # lax.scan unroll of the encoder's T steps
 
     # -- observations -> network inputs
     def _state_input(self, obs: Array) -> Array:
         if not self.spiking:
             return obs
         s_min, s_max = self.bounds
-        return encode_min_max(obs, s_min, s_max, self.encoder)  # [T, B, 2d]
+        return encode_min_max(obs, s_min, s_max, self.encoder, unroll=self.unroll)  # [T, B, 2d]
 
     # -- networks
     def init(self, key: Array, obs_size: int) -> tuple[Params, Params]:
@@ -132,11 +133,15 @@ def make_agent(config: TrainConfig, action_size: int, bounds: tuple[Any, Any] | 
         raise ValueError("bounds contain NaN or inf")
     lif = LIFParameters(beta=config.surrogate_beta, surrogate=config.surrogate, detach_reset=config.detach_reset)
     encoder = EncoderParameters(t_sim=config.t_sim, rescale=config.encoder_rescale)
+    unroll = True if config.scan_unroll == 0 else config.scan_unroll
+    gain = config.init_gain
     return Agent(
-        actor=SpikingActor(action_size, tuple(config.actor_hidden), lif=lif),
-        critic=SpikingCritic(config.critic_state_hidden, tuple(config.critic_hidden[1:]), lif=lif),
+        actor=SpikingActor(action_size, tuple(config.actor_hidden), lif=lif, unroll=unroll, weight_gain=gain),
+        critic=SpikingCritic(config.critic_state_hidden, tuple(config.critic_hidden[1:]), lif=lif, unroll=unroll,
+                             weight_gain=gain),
         action_size=action_size,
         spiking=True,
         encoder=encoder,
         bounds=(s_min, s_max),
+        unroll=unroll,
     )

@@ -74,6 +74,8 @@ class TrainConfig:
     surrogate_beta: float = 100.0
     detach_reset: bool = False
     encoder_rescale: str = "per_channel"
+    init_gain: float = 1.0  # multiplies the PyTorch-default initial weights of the spiking networks
+    scan_unroll: int = 0  # lax.scan unroll of the T-step neuron recurrence; 0 = fully unrolled (fastest on GPU)
     # environment
     solver_iterations: int | None = None
     ls_iterations: int | None = None
@@ -178,6 +180,8 @@ def validate(cfg: TrainConfig) -> None:
     need(0.0 <= cfg.rmsprop_decay < 1.0, "rmsprop_decay", "must be in [0, 1)")
     need(cfg.rmsprop_eps >= 0, "rmsprop_eps", "must be >= 0")
     need(cfg.surrogate_beta > 0, "surrogate_beta", "must be > 0")
+    need(cfg.init_gain > 0, "init_gain", "must be > 0")
+    need(cfg.scan_unroll >= 0, "scan_unroll", "must be >= 0 (0 = fully unrolled)")
     need(cfg.batch_size <= cfg.replay_capacity, "batch_size",
          f"must not exceed the replay capacity min(buffer_size, total_steps) = {cfg.replay_capacity}")
     need(cfg.updates_per_vector_step is None or cfg.updates_per_vector_step >= 1, "updates_per_vector_step",

@@ -23,9 +23,9 @@ from jsnn.neurons import LIFParameters, LIParameters, li_scan, lif_scan, surroga
 Array = jax.Array
 
 
-def torch_uniform(fan_in: int):
-    """PyTorch nn.Linear default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (SPEC section 3)."""
-    bound = 1.0 / math.sqrt(fan_in)
+def torch_uniform(fan_in: int, gain: float = 1.0):
+    """PyTorch nn.Linear default init: U(-1/sqrt(fan_in), 1/sqrt(fan_in)) (SPEC section 3), times `gain`."""
+    bound = gain / math.sqrt(fan_in)
 
     def init(key, shape, dtype=jnp.float32):
         return jax.random.uniform(key, shape, dtype, -bound, bound)
@@ -34,14 +34,19 @@ def torch_uniform(fan_in: int):
 
 
 class TorchDense(nn.Module):
-    """A Dense layer initialised like PyTorch's nn.Linear (weights and biases uniform +-1/sqrt(fan_in))."""
+    """A Dense layer initialised like PyTorch's nn.Linear (weights and biases uniform +-1/sqrt(fan_in)).
+
+    `weight_gain` scales the initial weights (not the biases); 1 is PyTorch's default.
+    """
 
     features: int
+    weight_gain: float = 1.0
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
         fan_in = x.shape[-1]
-        return nn.Dense(self.features, kernel_init=torch_uniform(fan_in), bias_init=torch_uniform(fan_in))(x)
+        return nn.Dense(self.features, kernel_init=torch_uniform(fan_in, self.weight_gain),
+                        bias_init=torch_uniform(fan_in))(x)
 
 
 class LIFLayer(nn.Module):
@@ -50,10 +55,11 @@ class LIFLayer(nn.Module):
     features: int
     lif: LIFParameters = LIFParameters()
     unroll: int | bool = True
+    weight_gain: float = 1.0
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
-        current = TorchDense(self.features)(x)  # one matmul for all T steps
+        current = TorchDense(self.features, self.weight_gain)(x)  # one matmul for all T steps
         spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll)
         self.sow("diagnostics", "rate", jnp.mean(spikes))
         self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
@@ -66,10 +72,11 @@ class LILayer(nn.Module):
     features: int
     li: LIParameters = LIParameters()
     unroll: int | bool = True
+    weight_gain: float = 1.0
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
-        return li_scan(TorchDense(self.features)(x), self.li, unroll=self.unroll)
+        return li_scan(TorchDense(self.features, self.weight_gain)(x), self.li, unroll=self.unroll)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,13 +111,14 @@ class SpikingActor(nn.Module):
     lif: LIFParameters = LIFParameters()
     li: LIParameters = LIParameters()
     unroll: int | bool = True
+    weight_gain: float = 1.0
 
     @nn.compact
     def __call__(self, spikes: Array) -> tuple[Array, Array]:
         x = spikes
         for features in self.hidden:
-            x = LIFLayer(features, self.lif, self.unroll)(x)
-        content = LILayer(self.action_size, self.li, self.unroll)(x)
+            x = LIFLayer(features, self.lif, self.unroll, self.weight_gain)(x)
+        content = LILayer(self.action_size, self.li, self.unroll, self.weight_gain)(x)
         return action_from_content(content), content
 
 
@@ -132,15 +140,17 @@ class SpikingCritic(nn.Module):
     lif: LIFParameters = LIFParameters()
     li: LIParameters = LIParameters()
     unroll: int | bool = True
+    weight_gain: float = 1.0
 
     @nn.compact
     def __call__(self, spikes: Array, content: Array) -> Array:
-        s = LIFLayer(self.state_hidden, self.lif, self.unroll, name="state_branch")(spikes)
-        a = LIFLayer(content.shape[-1], self.lif, self.unroll, name="action_branch")(content)
+        g = self.weight_gain
+        s = LIFLayer(self.state_hidden, self.lif, self.unroll, g, name="state_branch")(spikes)
+        a = LIFLayer(content.shape[-1], self.lif, self.unroll, g, name="action_branch")(content)
         x = jnp.concatenate([s, a], axis=-1)
         for features in self.hidden:
-            x = LIFLayer(features, self.lif, self.unroll)(x)
-        voltages = LILayer(1, self.li, self.unroll)(x)
+            x = LIFLayer(features, self.lif, self.unroll, g)(x)
+        voltages = LILayer(1, self.li, self.unroll, g)(x)
         return jnp.mean(voltages, axis=0)[..., 0]
 
 

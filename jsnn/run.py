@@ -199,9 +199,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
 
 
 def _check_finite(state, metrics, step: int) -> None:
-    losses = {k: metrics[k] for k in ("critic_loss", "actor_loss") if k in metrics}
-    for name, values in losses.items():
-        bad = np.flatnonzero(~np.isfinite(values))
+    learned = metrics["learn_steps"] > 0  # losses are NaN by construction in chunks without updates
+    for name in ("critic_loss", "actor_loss"):
+        values = metrics[name]
+        bad = np.flatnonzero(learned & ~np.isfinite(values))
         if bad.size:
             raise TrainingDiverged(f"non-finite {name} ({values[bad[0]]}) at step {step} in seed {bad[0]}; the last"
                                    f" good checkpoint is kept")

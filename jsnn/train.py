@@ -154,6 +154,7 @@ class Trainer:
         count = jnp.sum(learning)
         out = jax.tree.map(lambda m: jnp.where(count > 0, jnp.sum(m * learning) / jnp.maximum(count, 1), jnp.nan),
                            metrics)
+        out["learn_steps"] = count
         out["train_episodes"] = episodes
         out["train_return"] = jnp.where(episodes > 0, returns / jnp.maximum(episodes, 1), jnp.nan)
         return state, out

@@ -1,0 +1,204 @@
+"""Learner pieces against independent references: replay buffer, RMSProp (PyTorch's formula), OU noise
+statistics, E15 targets (truncation vs termination), E18 Polyak averaging, and config validation."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from jsnn import config as config_lib
+from jsnn.agents import make_agent
+from jsnn.config import ConfigError
+from jsnn.exploration import NoiseParams, noise_init, noise_reset, noise_sample
+from jsnn.losses import polyak, td_target, torch_rmsprop
+from jsnn.replay import Transition, replay_add, replay_init, replay_sample
+
+
+def _transition(n, d=3, offset=0.0):
+    base = offset + jnp.arange(n, dtype=jnp.float32)
+    return Transition(obs=jnp.tile(base[:, None], (1, d)), action=base[:, None], reward=base,
+                      next_obs=jnp.tile(base[:, None] + 0.5, (1, d)), terminated=jnp.zeros(n))
+
+
+def test_replay_wraps_around_and_overwrites_oldest():
+    example = jax.tree.map(lambda x: x[0], _transition(1))
+    buf = replay_init(5, example)
+    buf = replay_add(buf, _transition(3))  # rows 0,1,2
+    assert int(buf.size) == 3 and int(buf.position) == 3
+    buf = replay_add(buf, _transition(4, offset=10.0))  # 10,11 -> rows 3,4; 12,13 -> rows 0,1
+    assert int(buf.size) == 5 and int(buf.position) == 2
+    np.testing.assert_array_equal(np.asarray(buf.data.reward), [12, 13, 2, 10, 11])
+    np.testing.assert_array_equal(np.asarray(buf.data.next_obs[:, 0]), [12.5, 13.5, 2.5, 10.5, 11.5])
+
+
+def test_replay_samples_only_filled_rows_uniformly():
+    example = jax.tree.map(lambda x: x[0], _transition(1))
+    buf = replay_add(replay_init(100, example), _transition(10, offset=1.0))  # rewards 1..10; unfilled rows 0
+    batch = replay_sample(buf, jax.random.PRNGKey(0), 20000)
+    rewards = np.asarray(batch.reward)
+    assert set(np.unique(rewards)) == set(range(1, 11))  # the 90 unfilled rows are never drawn
+    counts = np.bincount(rewards.astype(int), minlength=11)[1:]
+    assert counts.min() > 1700 and counts.max() < 2300  # ~2000 each
+    np.testing.assert_array_equal(np.asarray(batch.next_obs[:, 0]), rewards + 0.5)  # rows stay aligned
+
+
+def test_replay_rejects_batches_larger_than_capacity():
+    example = jax.tree.map(lambda x: x[0], _transition(1))
+    with pytest.raises(ValueError, match="exceeds the buffer capacity"):
+        replay_add(replay_init(2, example), _transition(3))
+
+
+def test_rmsprop_matches_pytorch_formula():
+    """torch.optim.RMSprop(alpha=0.99, eps=1e-8): v = a v + (1-a) g^2; p -= lr g / (sqrt(v) + eps)."""
+    lr, alpha, eps = 1e-2, 0.99, 1e-8
+    opt = torch_rmsprop(lr, alpha, eps)
+    rng = np.random.default_rng(0)
+    p = rng.normal(size=5)
+    params = jnp.asarray(p, jnp.float32)
+    state = opt.init(params)
+    v = np.zeros(5)
+    for _ in range(20):
+        g = rng.normal(size=5) * 10 ** rng.uniform(-6, 1)
+        v = alpha * v + (1 - alpha) * g**2
+        p = p - lr * g / (np.sqrt(v) + eps)
+        updates, state = opt.update(jnp.asarray(g, jnp.float32), state, params)
+        params = optax.apply_updates(params, updates)
+    np.testing.assert_allclose(np.asarray(params), p, rtol=1e-4, atol=1e-6)
+
+
+def test_ou_noise_statistics_and_reset():
+    theta, sigma, dt = 0.15, 0.2, 0.01
+    params = NoiseParams(sigma=sigma, theta=theta, dt=dt, kind="ou")
+    n = 4000
+    state = noise_init(n, 1)
+    step = jax.jit(lambda k, s: noise_sample(k, s, params))
+    keys = jax.random.split(jax.random.PRNGKey(0), 3000)
+    lag_pairs = []
+    for i, k in enumerate(keys):
+        prev = state
+        state, sample = step(k, state)
+        np.testing.assert_array_equal(np.asarray(sample), np.asarray(state))
+        if i >= 2000:
+            lag_pairs.append((np.asarray(prev[:, 0]), np.asarray(state[:, 0])))
+    x = np.asarray(state[:, 0])
+    a = 1 - theta * dt
+    var_stationary = sigma**2 * dt / (1 - a**2)  # exact for the discrete recursion
+    var_t = var_stationary * (1 - a ** (2 * 3000))
+    assert abs(x.mean()) < 4 * math.sqrt(var_t / n)
+    assert abs(x.var() / var_t - 1) < 0.08
+    prev, cur = map(np.concatenate, zip(*lag_pairs))
+    assert abs(np.corrcoef(prev, cur)[0, 1] - a) < 0.01  # one-step autocorrelation 1 - theta dt
+    reset = noise_reset(state, jnp.asarray([1.0] + [0.0] * (n - 1)))
+    assert float(reset[0, 0]) == 0.0 and np.array_equal(np.asarray(reset[1:]), np.asarray(state[1:]))
+
+
+def test_gaussian_noise_statistics():
+    params = NoiseParams(sigma=0.1729, kind="gaussian")
+    state = noise_init(100000, 2)
+    state2, sample = noise_sample(jax.random.PRNGKey(1), state, params)
+    s = np.asarray(sample)
+    assert abs(s.std() - 0.1729) < 0.002 and abs(s.mean()) < 0.002
+    np.testing.assert_array_equal(np.asarray(state2), np.asarray(state))  # stateless
+
+
+def _tiny_config(algo, **kw):
+    values = dict(env="inverted_pendulum", algo=algo, seeds=1, total_steps=1000, eval_every=500, batch_size=4,
+                  buffer_size=100, learning_starts=10, actor_hidden=[8, 8], critic_hidden=[8, 8],
+                  critic_state_hidden=8, t_sim=5, noise="gaussian", noise_sigma=0.1)
+    values.update(kw)
+    return config_lib.from_dict(values)
+
+
+@pytest.mark.parametrize("algo", ["ddpg", "fsddpg"])
+def test_td_target_bootstraps_through_truncation_not_termination(algo):
+    cfg = _tiny_config(algo)
+    bounds = (np.full(4, -1.0), np.full(4, 1.0))
+    agent = make_agent(cfg, 1, bounds if algo == "fsddpg" else None)
+    actor, critic = agent.init(jax.random.PRNGKey(0), 4)
+    next_obs = jax.random.uniform(jax.random.PRNGKey(1), (3, 4), minval=-1, maxval=1)
+    _, next_rep = agent.act(actor, next_obs)
+    q_next = np.asarray(agent.q(critic, next_obs, next_rep))
+    rep_shape = agent.representation_shape()
+    batch = Transition(obs=jnp.zeros((3, 4)), action=jnp.zeros((3,) + rep_shape), reward=jnp.asarray([1.0, 2.0, 3.0]),
+                       next_obs=next_obs, terminated=jnp.asarray([0.0, 1.0, 0.0]))
+    y = np.asarray(td_target(agent, actor, critic, batch, 0.9))
+    expected = np.array([1.0 + 0.9 * q_next[0], 2.0, 3.0 + 0.9 * q_next[2]])  # row 2: a truncation, bootstraps
+    np.testing.assert_allclose(y, expected, rtol=1e-6, atol=1e-6)
+    assert abs(q_next[1]) > 1e-6  # the terminated row really dropped a nonzero bootstrap
+
+
+def test_polyak_e18():
+    params = {"w": jnp.asarray([1.0, 2.0])}
+    target = {"w": jnp.asarray([0.0, 4.0])}
+    out = polyak(params, target, 0.1)
+    np.testing.assert_allclose(np.asarray(out["w"]), [0.1, 0.1 * 2 + 0.9 * 4], rtol=1e-6)
+
+
+def test_fsddpg_exploration_adds_noise_to_every_step_of_the_content():
+    cfg = _tiny_config("fsddpg")
+    agent = make_agent(cfg, 2, (np.full(4, -1.0), np.full(4, 1.0)))
+    content = jax.random.normal(jax.random.PRNGKey(0), (3, cfg.t_sim, 2))
+    noise = jnp.asarray([[0.1, -0.2], [0.0, 0.3], [1.0, 1.0]])
+    action, stored = agent.explore(content, noise)
+    np.testing.assert_allclose(np.asarray(stored), np.asarray(content + noise[:, None, :]), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(action), np.tanh(np.asarray(content + noise[:, None]).mean(1)), rtol=1e-5)
+    rand = jnp.asarray([[0.5, -0.99]])
+    rep = agent.random_representation(rand)
+    assert rep.shape == (1, cfg.t_sim, 2)
+    np.testing.assert_allclose(np.tanh(np.asarray(rep).mean(1)), np.asarray(rand), rtol=1e-5)
+
+
+def test_ddpg_exploration_clips_like_sb3():
+    agent = make_agent(_tiny_config("ddpg"), 2)
+    action, stored = agent.explore(jnp.asarray([[0.95, -0.5]]), jnp.asarray([[0.2, 0.1]]))
+    np.testing.assert_allclose(np.asarray(action), [[1.0, -0.4]], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(action), np.asarray(stored))
+
+
+# ---------------------------------------------------------------------------------------------- config
+def test_presets_hold_spec_table():
+    hop_fs = config_lib.load("fsddpg", "hopper")
+    assert (hop_fs.batch_size, hop_fs.gamma, hop_fs.learning_starts, hop_fs.learning_rate, hop_fs.buffer_size,
+            hop_fs.tau, hop_fs.noise, hop_fs.noise_sigma, hop_fs.noise_theta, hop_fs.t_sim) == (
+        100, 0.995, 1000, 4.6e-4, 2_000_000, 0.008, "ou", 0.2, 0.15, 30)
+    hop = config_lib.load("ddpg", "hopper")
+    assert (hop.batch_size, hop.noise, hop.noise_sigma) == (64, "gaussian", 0.1729)
+    hc_fs = config_lib.load("fsddpg", "halfcheetah")
+    assert (hc_fs.batch_size, hc_fs.gamma, hc_fs.learning_starts, hc_fs.learning_rate, hc_fs.buffer_size,
+            hc_fs.tau, hc_fs.noise) == (100, 0.99, 10000, 1e-3, 1_000_000, 0.005, "ou")
+    hc = config_lib.load("ddpg", "halfcheetah")
+    assert (hc.batch_size, hc.noise, hc.noise_sigma) == (100, "gaussian", 0.1)
+    for cfg in (hop_fs, hop, hc_fs, hc):
+        assert (cfg.total_steps, cfg.eval_every, cfg.eval_episodes, cfg.seeds) == (1_000_000, 10_000, 5, 5)
+
+
+@pytest.mark.parametrize("override, field", [
+    (["no_such_key=1"], "no_such_key"),
+    (["batch_size=abc"], "batch_size"),
+    (["gamma=nan"], "gamma"),
+    (["batch_size=5000", "buffer_size=100"], "batch_size"),
+    (["tau=0"], "tau"),
+    (["noise=pink"], "noise"),
+    (["envs_per_seed=3"], "eval_every"),
+    (["surrogate=sigmoid"], "surrogate"),
+])
+def test_bad_config_names_the_field(override, field):
+    with pytest.raises(ConfigError, match=field):
+        config_lib.load("fsddpg", "hopper", overrides=override)
+
+
+def test_config_file_and_overrides(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("batch_size: 32\nactor_hidden: [64, 64]\n")
+    cfg = config_lib.load("ddpg", "hopper", str(f), ["tau=0.01"])
+    assert (cfg.batch_size, cfg.actor_hidden, cfg.tau) == (32, (64, 64), 0.01)
+    j = tmp_path / "c.json"
+    j.write_text('{"gamma": 0.9}')
+    assert config_lib.load("ddpg", "hopper", str(j)).gamma == 0.9
+    with pytest.raises(ConfigError, match="not found"):
+        config_lib.load("ddpg", "hopper", str(tmp_path / "missing.yaml"))

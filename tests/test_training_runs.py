@@ -1,0 +1,139 @@
+"""End-to-end training runs on CPU: smoke runs that check every file a run leaves, resume equivalence,
+divergence handling, run-directory safety, and a DDPG run on InvertedPendulum whose return must rise."""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+
+import numpy as np
+import pytest
+
+from jsnn import config as config_lib
+from jsnn.run import RunDirError, TrainingDiverged, load_bounds, train_run
+
+TINY = dict(seeds=2, total_steps=2000, eval_every=1000, eval_episodes=2, final_eval_episodes=3, learning_starts=500,
+            eval_group=2, episode_length=50, batch_size=16, actor_hidden=[16, 16], critic_hidden=[16, 16],
+            critic_state_hidden=16, t_sim=6, envs_per_seed=4, scan_unroll=1)
+
+
+def _bounds(env_name):
+    import envs
+
+    d = envs.make(env_name).observation_size
+    return np.full(d, -1.5, np.float32), np.full(d, 1.5, np.float32)
+
+
+def _check_run_files(out, cfg):
+    assert json.loads((out / "config.json").read_text()) == cfg.to_dict()
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert len(rows) == cfg.seeds * cfg.total_steps // cfg.eval_every
+    for key in ("step", "seed", "eval_return_mean", "eval_return_std", "eval_length", "critic_loss", "actor_loss",
+                "q_mean", "env_steps_per_s"):
+        assert key in rows[0], key
+    assert all(np.isfinite(float(r["eval_return_mean"])) for r in rows)
+    assert sorted({int(r["step"]) for r in rows}) == list(range(cfg.eval_every, cfg.total_steps + 1, cfg.eval_every))
+    if cfg.algo == "fsddpg":
+        rate_cols = [k for k in rows[0] if k.endswith("/rate")]
+        window_cols = [k for k in rows[0] if k.endswith("/window")]
+        assert len(rate_cols) == 2 + 3 and len(window_cols) == 5  # actor: 2 LIF layers; critic: 3
+        assert all(0.0 <= float(r[k]) <= 1.0 for r in rows for k in rate_cols + window_cols)
+    final = json.loads((out / "final_eval.json").read_text())
+    returns = np.asarray(final["returns"])
+    assert returns.shape == (cfg.seeds, cfg.final_eval_episodes)
+    assert final["mean"] == pytest.approx(returns.mean(), rel=1e-6)
+    assert final["std"] == pytest.approx(returns.std(), rel=1e-5)
+    s_min, s_max = load_bounds(out)
+    assert s_min.shape == s_max.shape and np.all(s_min <= s_max)
+    assert (out / "checkpoints" / "LATEST").is_file()
+    for s in range(cfg.seeds):
+        assert (out / "best" / f"seed_{s}").is_dir()
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert list((out / "tensorboard").glob("events.out.tfevents.*"))
+
+
+# Each run compiles three MJX programs (~1.5 min on 2 CPU cores): the default run covers both algorithms and
+# both robots with two runs; the other two pairs run with `pytest -m slow`.
+SMOKE = [("fsddpg", "hopper"), ("ddpg", "halfcheetah"),
+         pytest.param("ddpg", "hopper", marks=pytest.mark.slow),
+         pytest.param("fsddpg", "halfcheetah", marks=pytest.mark.slow)]
+
+
+@pytest.mark.parametrize("algo, env_name", SMOKE)
+def test_smoke_run_leaves_every_file(tmp_path, algo, env_name):
+    cfg = config_lib.load(algo, env_name, overrides=[f"{k}={v}" for k, v in TINY.items()])
+    bounds = _bounds(env_name) if algo == "fsddpg" else None
+    result = train_run(cfg, tmp_path / "run", bounds=bounds, progress=False)
+    assert result.finished and result.steps == cfg.total_steps
+    _check_run_files(tmp_path / "run", cfg)
+    if algo == "fsddpg":
+        s_min, s_max = load_bounds(tmp_path / "run")
+        np.testing.assert_array_equal(s_min, bounds[0])
+        np.testing.assert_array_equal(s_max, bounds[1])
+
+
+def _pendulum_config(**kw):
+    values = dict(env="inverted_pendulum", algo="ddpg", seeds=2, total_steps=3000, eval_every=1000, eval_episodes=2,
+                  final_eval_episodes=2, learning_starts=400, eval_group=1, episode_length=100, batch_size=32,
+                  buffer_size=10000, actor_hidden=[32, 32], critic_hidden=[32, 32], envs_per_seed=4,
+                  noise="gaussian", noise_sigma=0.1, learning_rate=1e-3, gamma=0.99, tau=0.01)
+    values.update(kw)
+    return config_lib.from_dict(values)
+
+
+def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
+    cfg = _pendulum_config()
+    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False)
+    part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
+    assert not part.finished and part.steps == cfg.eval_every
+    with pytest.raises(RunDirError, match="--resume"):
+        train_run(cfg, tmp_path / "part", progress=False, tensorboard=False)
+    resumed = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, resume=True)
+    assert resumed.finished
+    np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    rows_full = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
+    rows_part = list(csv.DictReader((tmp_path / "part" / "metrics.csv").open()))
+    assert len(rows_full) == len(rows_part)
+    for a, b in zip(rows_full, rows_part):
+        for k in ("step", "seed", "eval_return_mean", "critic_loss", "actor_loss", "q_mean"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
+
+
+def test_run_directory_safety(tmp_path):
+    cfg = _pendulum_config(total_steps=1000, seeds=1)
+    with pytest.raises(RunDirError, match="nothing to resume"):
+        train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
+    train_run(cfg, tmp_path / "a", progress=False, tensorboard=False)
+    other = cfg.replace(batch_size=8)
+    with pytest.raises(RunDirError, match="batch_size"):
+        train_run(other, tmp_path / "a", progress=False, tensorboard=False)
+
+
+def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_path):
+    # learning_starts = eval_every: the first chunk only collects (a good checkpoint), the second diverges.
+    cfg = _pendulum_config(learning_rate=1e30, learning_starts=1000, seeds=1)
+    with pytest.raises(TrainingDiverged, match=r"step 2000 in seed 0"):
+        train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    assert (tmp_path / "run" / "checkpoints" / "LATEST").read_text().strip() == "step_000001000"
+
+
+def test_ddpg_learns_inverted_pendulum(tmp_path):
+    cfg = _pendulum_config(seeds=2, total_steps=8000, eval_every=2000, eval_group=4, learning_starts=800,
+                           envs_per_seed=8, batch_size=64, episode_length=200, eval_episodes=3, final_eval_episodes=3)
+    result = train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    first = np.mean([float(r["eval_return_mean"]) for r in rows if int(r["step"]) == cfg.eval_every])
+    best = np.asarray(result.final_eval["per_seed_mean"])
+    # random / untrained policies keep the pole up ~5-30 steps; learning should hold it far longer.
+    assert best.min() > 100, (first, best)
+
+
+def test_cli_errors_are_clear(tmp_path, capsys):
+    sys.path.insert(0, "experiments")
+    import train as train_cli
+
+    assert train_cli.main(["--env", "hopper", "--set", "batch_size=-3", "--out", str(tmp_path / "x")]) == 2
+    assert "batch_size" in capsys.readouterr().err
+    assert train_cli.main(["--env", "hopper", "--algo", "fsddpg", "--out", str(tmp_path / "y")]) == 2
+    assert "--algo ddpg" in capsys.readouterr().err
