@@ -1,0 +1,216 @@
+"""Robustness grids of SPEC section 6: `python experiments/robustness.py --experiment hc-impulse-back-angle`.
+
+Evaluates every best model of both agents (default: the shipped models/<robot>-ddpg and models/<robot>-fsddpg;
+`--models DIR ...` for others, run directories included) on every condition of an experiment's grid, in one
+compiled program per experiment, and writes to --out (results/robustness/):
+
+    <id>.csv            one row per (agent, seed, condition): grid coordinates c, p, the episode returns, their
+                        mean and std, and the return relative to the same model's unperturbed return
+    <id>_summary.csv    one row per (agent, condition): mean +- std over seeds (absolute and relative)
+    <id>.png            return over c, absolute and relative, shaded std over seeds, one line per agent
+    <id>_heatmap.png    impulse grids: p x c heatmaps, absolute and relative, both agents side by side
+    magnitudes_<robot>.json   E19 magnitudes M from the DDPG models' unperturbed rollouts (cached)
+    timing.json         seconds, batch and env-steps/s per experiment
+
+Experiments: `--experiment all` (SPEC's table), `--list`, ids of the registry; add your own with
+`--experiments-file FILE.yaml` (see experiments/configs/robustness_experiments.yaml) or
+`--custom "robot=hopper kind=awgn indices=0,1 c=0.1,1 [p=..] [id=..] [physics=torso_mass:2]
+[noise_kind=awgn noise_indices=7 noise_c=0.1]"` (repeatable). Kinds: awgn, impulse, torso_mass, stiffness,
+friction, damping, gravity, actuator_gain.
+
+Common random numbers: both agents (every seed) see the same initial states and the same noise draws for the
+same (condition, episode); keys come from --seed and the episode index only. `--gymnasium` re-runs a few grid
+points in Gymnasium's CPU MuJoCo with the same noise model, draws and initial states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+import warnings
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+_ENVS: dict = {}  # robot -> env, reused across calls so compiled programs are reused too
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--experiment", nargs="+", default=None, metavar="ID",
+                   help="experiment ids, or 'all' for every experiment of SPEC section 6's table")
+    p.add_argument("--list", action="store_true", help="list the registry and exit")
+    p.add_argument("--experiments-file", action="append", default=[], metavar="YAML",
+                   help="add experiments from a YAML list (run them by id, or all of them without --experiment)")
+    p.add_argument("--custom", action="append", default=[], metavar="'key=value ...'",
+                   help="add (and run) an experiment given as key=value tokens")
+    p.add_argument("--models", nargs="+", default=None, metavar="DIR",
+                   help="model directories (run dirs or models/<robot>-<agent>); default the shipped models")
+    p.add_argument("--out", default=str(REPO / "results" / "robustness"), help="output directory")
+    p.add_argument("--seed", type=int, default=0, help="seed of the episode keys (initial states, noise draws)")
+    p.add_argument("--episodes", type=int, help="override every selected experiment's episodes per condition")
+    p.add_argument("--episode-length", type=int, help="override the episode length (default 1000)")
+    p.add_argument("--max-batch", type=int, default=16384,
+                   help="most environments stepping at once; larger grids are chunked inside the program")
+    p.add_argument("--independent-conditions", action="store_true",
+                   help="draw fresh initial states and noise per condition (default: shared across conditions)")
+    p.add_argument("--magnitudes", metavar="JSON",
+                   help="E19 magnitudes file (magnitudes_<robot>.json) instead of computing them")
+    p.add_argument("--recompute-magnitudes", action="store_true", help="ignore a cached magnitudes file")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--time-twice", action="store_true",
+                   help="run each grid twice and report the second (compiled) timing, for benchmarks")
+    p.add_argument("--gymnasium", action="store_true",
+                   help="spot check: re-run a few grid points in Gymnasium CPU MuJoCo (writes <id>_gymnasium.csv)")
+    p.add_argument("--gymnasium-episodes", type=int, default=2)
+    p.add_argument("--gymnasium-points", type=int, nargs="*", default=[],
+                   help="condition indices to re-run (default: reference, middle, strongest)")
+    return p.parse_args(argv)
+
+
+def build_registry(args):
+    from jsnn import robustness as rb
+
+    registry = dict(rb.EXPERIMENTS)
+    added = []
+    for f in args.experiments_file:
+        for e in rb.load_experiments_file(f):
+            registry[e.id] = e
+            added.append(e.id)
+    for i, text in enumerate(args.custom):
+        e = rb.parse_custom(text, number=i if len(args.custom) > 1 else 0)
+        registry[e.id] = e
+        added.append(e.id)
+    if args.experiment is None:
+        selected = added
+    elif args.experiment == ["all"]:
+        selected = list(rb.EXPERIMENTS) + [a for a in added if a not in rb.EXPERIMENTS]
+    else:
+        unknown = [x for x in args.experiment if x not in registry]
+        if unknown:
+            raise SystemExit(f"unknown experiment(s) {unknown}; known: {sorted(registry)} (or 'all')")
+        selected = list(args.experiment) + [a for a in added if a not in args.experiment]
+    overrides = {"episodes": args.episodes, "episode_length": args.episode_length}
+    return registry, [registry[x].with_overrides(**overrides) for x in dict.fromkeys(selected)]
+
+
+def get_env(robot, config=None):
+    import envs
+
+    key = (robot, None if config is None else (config.solver_iterations, config.ls_iterations))
+    if key not in _ENVS:
+        if config is None:
+            _ENVS[key] = envs.make(robot)
+        else:
+            _ENVS[key] = envs.make(robot, solver_iterations=config.solver_iterations,
+                                   ls_iterations=config.ls_iterations)
+    return _ENVS[key]
+
+
+def load_agents(robot, model_dirs):
+    """[EvalAgent] for `robot` from model directories (default the shipped DDPG and FS-DDPG), and the config."""
+    from jsnn import robustness as rb
+    from jsnn.models import load_models  # lazy: heavy, and only the CLI needs it
+
+    dirs = model_dirs or [f"{robot}-ddpg", f"{robot}-fsddpg"]
+    loaded = []
+    for d in dirs:
+        try:
+            m = load_models(d)
+        except Exception as err:  # noqa: BLE001 (report which directory failed)
+            if model_dirs is None:
+                raise SystemExit(f"{robot}: cannot load the shipped model {d!r} ({err}); train and export models "
+                                 f"(python -m jsnn.models export RUN_DIR) or pass --models DIR ...") from None
+            raise
+        if m.env_name == robot:
+            loaded.append(m)
+    if not loaded:
+        raise SystemExit(f"no models for {robot} among --models {model_dirs}")
+    names = [m.algo for m in loaded]
+    agents = [rb.EvalAgent.from_models(m, m.algo if names.count(m.algo) == 1 else f"{m.algo}:{m.path.name}")
+              for m in loaded]
+    return agents, loaded[0].config, ";".join(str(m.path) for m in loaded if m.algo == "ddpg")
+
+
+def main(argv=None, agents=None):
+    """CLI entry. `agents` ({robot: [EvalAgent]}) replaces loading models from disk (tests, notebooks)."""
+    import numpy as np
+
+    from jsnn import robustness as rb
+
+    args = parse_args(argv)
+    registry, selected = build_registry(args)
+    if args.list:
+        for e in registry.values():
+            grid = f"c={list(e.c)}" + (f" x p={list(e.p)}" if e.p else "")
+            print(f"{e.id:28s} {e.robot:12s} {e.kind:13s} indices={list(e.indices)} {grid} "
+                  f"({e.num_conditions()} conditions) {e.fixed_description()}")
+        return 0
+    if not selected:
+        raise SystemExit("nothing to run: pass --experiment ID [ID ...] | all, --custom or --experiments-file "
+                         "(--list shows the registry)")
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    timing_file = out / "timing.json"
+    timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
+    t_all = time.perf_counter()
+    by_robot: dict[str, list] = {}
+    for e in selected:
+        by_robot.setdefault(e.robot, []).append(e)
+    results = []
+    for robot, exps in by_robot.items():
+        if agents is not None:
+            if robot not in agents:
+                raise SystemExit(f"no agents given for {robot}")
+            robot_agents, config, source = list(agents[robot]), None, "in-process"
+        else:
+            robot_agents, config, source = load_agents(robot, args.models)
+        env = get_env(robot, config)
+        if args.magnitudes:
+            doc = json.loads(pathlib.Path(args.magnitudes).read_text())
+            mags = np.asarray(doc["magnitudes"] if isinstance(doc, dict) else doc, np.float64)
+            print(f"magnitudes M for {robot} from {args.magnitudes}")
+        else:
+            ddpg = next((a for a in robot_agents if not a.agent.spiking), None)
+            mags = rb.load_or_compute_magnitudes(out, robot, env, ddpg, episodes=max(x.episodes for x in exps),
+                                                 episode_length=exps[0].episode_length, seed=args.seed,
+                                                 source=source, recompute=args.recompute_magnitudes)
+        print(f"{robot}: M = {np.asarray(mags).tolist()}")
+        for e in exps:
+            with warnings.catch_warnings():
+                warnings.simplefilter("always")
+                res = rb.run_experiment(e, env, robot_agents, mags, out, seed=args.seed, max_batch=args.max_batch,
+                                        independent_conditions=args.independent_conditions,
+                                        make_figures=not args.no_figures, timing_repeat=2 if args.time_twice else 1)
+            g = res.grid
+            batched_steps = g.batched_env_steps
+            timing[e.id] = {"seconds": g.seconds, "timed_after_compile": bool(args.time_twice),
+                            "conditions": len(res.conditions), "models": sum(a.num_seeds for a in robot_agents),
+                            "episodes": e.episodes, "episode_length": e.episode_length, "batch": g.batch,
+                            "chunks": g.num_chunks, "live_env_steps": res.env_steps,
+                            "batched_env_steps": batched_steps,
+                            "live_env_steps_per_s": res.env_steps / max(g.seconds, 1e-9),
+                            "batched_env_steps_per_s": batched_steps / max(g.seconds, 1e-9)}
+            if args.gymnasium:
+                rows = rb.gymnasium_spot_check(e, env, robot_agents, res.conditions, g, mags, seed=args.seed,
+                                               points=args.gymnasium_points, episodes=args.gymnasium_episodes,
+                                               independent_conditions=args.independent_conditions)
+                path = rb.write_csv(out / f"{e.id}_gymnasium.csv", rows, rb.GYM_COLUMNS)
+                for r in rows:
+                    print(f"  gymnasium {r['agent']} cond {r['condition']} (c={r['c']:g}) ep {r['episode']}: "
+                          f"mjx {r['mjx_return']:.1f} ({r['mjx_length']} steps) vs gymnasium "
+                          f"{r['gymnasium_return']:.1f} ({r['gymnasium_length']} steps)")
+                print(f"  -> {path}")
+            results.append(res)
+    timing["_last_run"] = {"experiments": [e.id for e in selected], "seconds": time.perf_counter() - t_all}
+    timing_file.write_text(json.dumps(timing, indent=2) + "\n")
+    print(f"done: {len(results)} experiment(s) in {time.perf_counter() - t_all:.1f} s -> {out}")
+    return results
+
+
+if __name__ == "__main__":
+    r = main()
+    sys.exit(r if isinstance(r, int) else 0)

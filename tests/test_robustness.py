@@ -1,0 +1,227 @@
+"""Robustness grids (SPEC section 6, issue 6) on CPU: a tiny grid end to end through the CLI's main(), the CSV
+schema, zero noise = unperturbed exactly, common random numbers across agents, reproducibility from --seed.
+
+One grid program is compiled for the whole module (InvertedPendulum, tiny networks, 25-step episodes): both
+custom experiments have 3 conditions x 2 episodes, so they share it, and the reruns reuse it too.
+"""
+
+import csv
+import importlib.util
+import json
+import pathlib
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import envs
+from jsnn import robustness as rb
+from jsnn.agents import make_agent
+from jsnn.config import TrainConfig
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+ROBOT = "inverted_pendulum"
+T = 25
+SEED = 3
+AWGN = f"id=tiny-awgn robot={ROBOT} kind=awgn indices=0,2 c=0,10 episodes=2 episode_length={T}"
+IMPULSE = f"id=tiny-impulse robot={ROBOT} kind=impulse indices=1 c=1,10 p=0.5 episodes=2 episode_length={T}"
+
+
+def _cli():
+    spec = importlib.util.spec_from_file_location("robustness_cli", ROOT / "experiments" / "robustness.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def cli():
+    return _cli()
+
+
+@pytest.fixture(scope="module")
+def agents():
+    d, n_act = 4, 1
+    out = []
+    for i, algo in enumerate(("ddpg", "fsddpg")):
+        cfg = TrainConfig(env=ROBOT, algo=algo, actor_hidden=(16, 16), critic_hidden=(16, 16),
+                          critic_state_hidden=16, t_sim=4, total_steps=1000, eval_every=1000, learning_starts=0,
+                          batch_size=10)
+        agent = make_agent(cfg, n_act, (-np.ones(d), np.ones(d)))
+        rows = [agent.init(jax.random.PRNGKey(10 * i + s), d)[0] for s in range(2)]
+        out.append(rb.EvalAgent(algo, agent, jax.tree.map(lambda *x: np.stack(x), *rows), (0, 1)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def run1(cli, agents, tmp_path_factory):
+    out = tmp_path_factory.mktemp("robustness")
+    results = cli.main(["--custom", AWGN, "--custom", IMPULSE, "--out", str(out), "--seed", str(SEED)],
+                       agents={ROBOT: agents})
+    return out, {r.experiment.id: r for r in results}
+
+
+def _rows(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _returns(row):
+    return np.array([float(x) for x in row["episode_returns"].split(";")])
+
+
+# ---------------------------------------------------------------------------------------------- end to end
+def test_end_to_end_csv_schema_and_figures(run1):
+    out, res = run1
+    for name in ("tiny-awgn.csv", "tiny-awgn_summary.csv", "tiny-awgn.png", "tiny-impulse.csv",
+                 "tiny-impulse_heatmap.png", "tiny-impulse.png", f"magnitudes_{ROBOT}.json", "timing.json"):
+        assert (out / name).is_file(), name
+    with open(out / "tiny-awgn.csv") as f:
+        assert tuple(next(csv.reader(f))) == rb.CSV_COLUMNS
+    rows = _rows(out / "tiny-awgn.csv")
+    assert len(rows) == 2 * 2 * 3  # agents x seeds x (reference + 2 grid points)
+    assert {r["agent"] for r in rows} == {"ddpg", "fsddpg"} and {r["seed"] for r in rows} == {"0", "1"}
+    assert [r["c"] for r in rows[:3]] == ["0", "0", "10"] and [r["unperturbed"] for r in rows[:3]] == ["1", "0", "0"]
+    for r in rows:
+        R = _returns(r)
+        assert R.shape == (2,) and r["episodes"] == "2" and r["kind"] == "awgn" and r["p"] == ""
+        np.testing.assert_allclose(float(r["return_mean"]), R.mean(), rtol=1e-6)
+        np.testing.assert_allclose(float(r["return_std"]), R.std(), rtol=1e-6, atol=1e-6)
+        ref = next(q for q in rows if q["agent"] == r["agent"] and q["seed"] == r["seed"] and q["unperturbed"] == "1")
+        np.testing.assert_allclose(float(r["relative"]), R.mean() / _returns(ref).mean(), rtol=1e-6)
+    summary = _rows(out / "tiny-awgn_summary.csv")
+    assert tuple(summary[0]) == rb.SUMMARY_COLUMNS and len(summary) == 2 * 3
+    imp = _rows(out / "tiny-impulse.csv")
+    assert {(r["c"], r["p"]) for r in imp} == {("0", "0"), ("1", "0.5"), ("10", "0.5")}
+    # the grid matches the results object, and the noise did change something
+    g = res["tiny-awgn"].grid
+    assert g.returns["ddpg"].shape == (2, 3, 2) and g.num_chunks == 1
+    assert np.any(g.noise_sum["ddpg"][:, 2] != 0) and np.all(g.noise_sum["ddpg"][:, :2] == 0)
+    timing = json.loads((out / "timing.json").read_text())
+    assert timing["tiny-awgn"]["live_env_steps"] == sum(int(v.sum()) for v in g.lengths.values())
+
+
+def test_zero_noise_reproduces_unperturbed_exactly(run1):
+    out, res = run1
+    for exp_id in ("tiny-awgn", "tiny-impulse"):
+        g = res[exp_id].grid
+        for name in g.agents:
+            np.testing.assert_array_equal(g.returns[name][:, 1] if exp_id == "tiny-awgn" else g.returns[name][:, 0],
+                                          g.returns[name][:, 0])
+        # the reference is the same in both experiments (shared episode keys)
+        for name in g.agents:
+            np.testing.assert_array_equal(g.returns[name][:, 0], res["tiny-awgn"].grid.returns[name][:, 0])
+    # and matches jsnn.evaluate.rollout (the magnitude rollouts of the DDPG models use the grid's keys)
+    mags = json.loads((out / f"magnitudes_{ROBOT}.json").read_text())
+    np.testing.assert_allclose(mags["unperturbed_return_mean"], res["tiny-awgn"].grid.returns["ddpg"][:, 0].mean(),
+                               rtol=1e-5)
+    M = np.asarray(mags["magnitudes"])
+    np.testing.assert_array_equal(M, envs.round_down_first_digit(mags["mean_abs"]))
+
+
+def test_both_agents_see_identical_noise_draws(run1):
+    out, res = run1
+    r = res["tiny-awgn"]
+    g = r.grid
+    M = np.asarray(json.loads((out / f"magnitudes_{ROBOT}.json").read_text())["magnitudes"], np.float32)
+    lanes = np.concatenate([g.noise_sum[a] for a in g.agents])  # [4 models, G, E, d]
+    steps = np.concatenate([g.steps_run[a] for a in g.agents])
+    assert np.all(steps == steps[0])
+    # manual: sum over the loop's steps of sigma_i * z_t, z from the episode key (never from agent or seed)
+    keys = rb.episode_keys(SEED, 3, 2)
+    cond = r.conditions[2]
+    sigma = np.sqrt(cond.c * M) * np.asarray(cond.noise.mask)
+    draws = jax.jit(lambda k, t: jax.vmap(lambda s: jax.random.normal(
+        jax.random.split(jax.random.fold_in(k, s))[0], (4,)))(jnp.arange(t)), static_argnums=1)
+    for e in range(2):
+        k_obs = jax.random.split(keys[2, e])[1]
+        expected = sigma * np.asarray(draws(k_obs, int(steps[0, 2, e]))).sum(0)
+        for lane in lanes[:, 2, e]:
+            np.testing.assert_allclose(lane, expected, rtol=1e-4, atol=1e-4 * np.abs(expected).max())
+    assert not np.allclose(lanes[0, 2, 0], lanes[0, 2, 1])  # different episodes, different draws
+    # initial states and draws come from these keys alone: shared by every condition (default) ...
+    np.testing.assert_array_equal(np.asarray(keys[0]), np.asarray(keys[2]))
+    # ... or per condition on request, still never from agent or seed
+    ind = np.asarray(rb.episode_keys(SEED, 3, 2, independent_conditions=True))
+    assert not np.array_equal(ind[0], ind[2])
+    np.testing.assert_array_equal(ind, np.asarray(rb.episode_keys(SEED, 3, 2, independent_conditions=True)))
+
+
+def test_reproducible_from_seed(cli, agents, run1, tmp_path):
+    out, res = run1
+    mags = str(out / f"magnitudes_{ROBOT}.json")
+    again = cli.main(["--custom", AWGN, "--out", str(tmp_path / "a"), "--seed", str(SEED), "--magnitudes", mags,
+                      "--no-figures"], agents={ROBOT: agents})
+    assert (tmp_path / "a" / "tiny-awgn.csv").read_text() == (out / "tiny-awgn.csv").read_text()
+    other = cli.main(["--custom", AWGN, "--out", str(tmp_path / "b"), "--seed", str(SEED + 1), "--magnitudes", mags,
+                      "--no-figures"], agents={ROBOT: agents})
+    assert not np.array_equal(other[0].grid.returns["fsddpg"], again[0].grid.returns["fsddpg"]) or \
+        not np.array_equal(other[0].grid.noise_sum["ddpg"], again[0].grid.noise_sum["ddpg"])
+
+
+# ---------------------------------------------------------------------------------------------- registry (no compile)
+SPEC_TABLE = {
+    "hc-awgn-fronttip": ("halfcheetah", "awgn", (1,)), "hc-awgn-back-vel": ("halfcheetah", "awgn", (11, 12, 13)),
+    "hc-awgn-back-angle": ("halfcheetah", "awgn", (2, 3)),
+    "hc-impulse-back-angle": ("halfcheetah", "impulse", (2, 3)),
+    "hc-impulse-front-vel": ("halfcheetah", "impulse", (14, 15, 16)),
+    "hc-mass": ("halfcheetah", "torso_mass", ()), "hc-stiffness": ("halfcheetah", "stiffness", ()),
+    "hop-awgn-top-vel": ("hopper", "awgn", (7,)), "hop-awgn-height-angle": ("hopper", "awgn", (0, 1)),
+    "hop-awgn-joint-angles": ("hopper", "awgn", (2, 3, 4)), "hop-impulse-height": ("hopper", "impulse", (0,)),
+    "hop-impulse-top-vel": ("hopper", "impulse", (7,)), "hop-impulse-height-angle": ("hopper", "impulse", (0, 1)),
+    "hop-mass": ("hopper", "torso_mass", ()),
+}
+
+
+def test_registry_is_spec_table():
+    assert set(rb.EXPERIMENTS) == set(SPEC_TABLE)
+    for eid, (robot, kind, idx) in SPEC_TABLE.items():
+        e = rb.EXPERIMENTS[eid]
+        assert (e.robot, e.kind, e.indices, e.episodes, e.episode_length) == (robot, kind, idx, 15, 1000)
+        if kind == "awgn":
+            assert {1e-3, 1e-2, 1e-1, 1.0, 10.0} < set(e.c)
+        elif kind == "impulse":
+            assert e.c == (1.0, 10.0, 100.0, 1000.0) and e.p == (0.1, 0.2, 0.3, 0.4, 0.5)
+            assert len(e.grid()) == 20 and e.num_conditions() == 21
+        else:
+            assert min(e.c) == 1e-4 and max(e.c) == 10.0 and sum(0.5 <= c <= 2 for c in e.c) >= 6
+
+
+def test_custom_yaml_and_validation():
+    e = rb.parse_custom("robot=hopper kind=impulse indices=0,1 c=1,10 p=0.1 physics=torso_mass:2")
+    assert e.indices == (0, 1) and e.grid() == [(1.0, 0.1), (10.0, 0.1)] and e.physics == (("torso_mass", 2.0),)
+    assert rb.parse_custom("robot=hopper kind=awgn indices=7").c == rb.AWGN_C  # SPEC grid by default
+    exps = rb.load_experiments_file(ROOT / "experiments" / "configs" / "robustness_experiments.yaml")
+    by_id = {x.id: x for x in exps}
+    assert by_id["hop-mass-impulse-height"].noise_kind == "impulse"
+    assert by_id["hop-awgn-top-vel-heavy"].physics == (("torso_mass", 1.5),)
+    for bad in ("robot=hopper kind=awgn", "robot=hopper kind=laser c=1", "robot=nope kind=mass c=1",
+                "robot=hopper kind=awgn indices=0 c=-1", "robot=hopper kind=impulse indices=0 c=1 p=2",
+                "robot=hopper kind=torso_mass c=1 physics=torso_mass:2", "robot=hopper kind=awgn indices=0 c=1 x=1"):
+        with pytest.raises(rb.ExperimentError):
+            rb.parse_custom(bad)
+
+
+def test_conditions_and_noop_warning():
+    env = envs.make("hopper")
+    with pytest.warns(UserWarning, match="stiffness scaling is a no-op for hopper"):
+        conds = rb.build_conditions(rb.parse_custom("robot=hopper kind=stiffness c=0.5,2"), env)
+    assert conds[0].unperturbed and conds[0].variant.is_identity() and conds[1].variant.stiffness == 0.5
+    combined = rb.build_conditions(rb.parse_custom("robot=hopper kind=awgn indices=7 c=0.1 physics=torso_mass:2"), env)
+    assert combined[0].variant.is_identity() and combined[1].variant.torso_mass == 2.0
+    assert float(combined[1].noise.c) == pytest.approx(0.1) and np.asarray(combined[1].noise.mask)[7] == 1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rb.build_conditions(rb.EXPERIMENTS["hop-mass"], env)  # torso mass is no no-op
+    with pytest.raises(rb.ExperimentError, match="out of range"):
+        rb.build_conditions(rb.parse_custom("robot=hopper kind=awgn indices=11 c=1"), env)
+
+
+def test_chunking():
+    assert rb.chunking(21, 10, 15, None) == (21, 1)
+    assert rb.chunking(21, 10, 15, 16384) == (21, 1)
+    chunk, n = rb.chunking(21, 10, 15, 1000)  # 150 envs per condition -> at most 6 per chunk
+    assert chunk * 150 <= 1000 and chunk * n >= 21 and n == 4 and chunk == 6
+    assert rb.chunking(3, 10, 15, 10) == (1, 3)  # at least one condition per chunk
