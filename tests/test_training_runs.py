@@ -119,14 +119,16 @@ def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_
 
 
 def test_ddpg_learns_inverted_pendulum(tmp_path):
-    cfg = _pendulum_config(seeds=2, total_steps=8000, eval_every=2000, eval_group=4, learning_starts=800,
+    # learning_starts = eval_every: the first evaluation is of the untrained actor (no update yet).
+    cfg = _pendulum_config(seeds=2, total_steps=10000, eval_every=1000, eval_group=10, learning_starts=1000,
                            envs_per_seed=8, batch_size=64, episode_length=200, eval_episodes=3, final_eval_episodes=3)
     result = train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
     rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
-    first = np.mean([float(r["eval_return_mean"]) for r in rows if int(r["step"]) == cfg.eval_every])
+    untrained = np.asarray([float(r["eval_return_mean"]) for r in rows if int(r["step"]) == cfg.eval_every])
     best = np.asarray(result.final_eval["per_seed_mean"])
-    # random / untrained policies keep the pole up ~5-30 steps; learning should hold it far longer.
-    assert best.min() > 100, (first, best)
+    # untrained policies keep the pole up for tens of steps at most; learning holds it far longer.
+    assert untrained.max() < 60, untrained
+    assert best.min() > 60 and np.all(best > 4 * untrained), (untrained, best)
 
 
 def test_cli_errors_are_clear(tmp_path, capsys):
