@@ -60,6 +60,8 @@ def parse_args(argv=None):
     p.add_argument("--magnitudes", metavar="JSON",
                    help="E19 magnitudes file (magnitudes_<robot>.json) instead of computing them")
     p.add_argument("--recompute-magnitudes", action="store_true", help="ignore a cached magnitudes file")
+    p.add_argument("--magnitude-episodes", type=int, default=15,
+                   help="unperturbed episodes per DDPG model for the E19 magnitudes (default 15)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--time-twice", action="store_true",
                    help="run each grid twice and report the second (compiled) timing, for benchmarks")
@@ -175,8 +177,9 @@ def main(argv=None, agents=None):
             print(f"magnitudes M for {robot} from {args.magnitudes}")
         else:
             ddpg = next((a for a in robot_agents if not a.agent.spiking), None)
-            mags = rb.load_or_compute_magnitudes(out, robot, env, ddpg, episodes=max(x.episodes for x in exps),
-                                                 episode_length=exps[0].episode_length, seed=args.seed,
+            mags = rb.load_or_compute_magnitudes(out, robot, env, ddpg, episodes=args.magnitude_episodes,
+                                                 episode_length=args.episode_length
+                                                 or max(x.episode_length for x in exps), seed=args.seed,
                                                  source=source, recompute=args.recompute_magnitudes)
         print(f"{robot}: M = {np.asarray(mags).tolist()}")
         for e in exps:

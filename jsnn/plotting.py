@@ -77,7 +77,8 @@ def robustness_heatmaps_figure(grids: Mapping[str, Mapping[str, np.ndarray]], c_
     column per agent, side by side with one colour scale per row. ``grids[agent]`` holds ``mean`` and
     ``relative`` arrays [len(p_values), len(c_values)] (mean over seeds)."""
     agents = list(grids)
-    fig, axes = plt.subplots(2, len(agents), figsize=(4.2 * len(agents) + 1, 7), squeeze=False)
+    fig, axes = plt.subplots(2, len(agents), figsize=(4.2 * len(agents) + 1, 7.5), squeeze=False,
+                             layout="constrained")
     for row, key, label in ((0, "mean", "return"), (1, "relative", "relative return")):
         vals = np.concatenate([np.ravel(grids[a][key]) for a in agents])
         vals = vals[np.isfinite(vals)]

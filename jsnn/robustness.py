@@ -652,10 +652,15 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
     if path.is_file() and not recompute:
         cached = json.loads(path.read_text())
         same_source = not source or not cached.get("source") or cached.get("source") == source
-        if cached.get("robot") == robot and same_source and len(cached["magnitudes"]) == env.observation_size:
+        same_protocol = (cached.get("episodes", episodes) >= episodes
+                         and cached.get("episode_length", episode_length) == episode_length
+                         and cached.get("seed", seed) == seed)
+        if (cached.get("robot") == robot and same_source and same_protocol
+                and len(cached["magnitudes"]) == env.observation_size):
             log(f"magnitudes M for {robot} from {path}")
             return np.asarray(cached["magnitudes"], np.float64)
-        log(f"{path} was computed from other models ({cached.get('source')}); recomputing")
+        log(f"{path} was computed from other models or rollouts ({cached.get('source')}, "
+            f"{cached.get('episodes')} x {cached.get('episode_length')} steps, seed {cached.get('seed')}); recomputing")
     if ddpg is None:
         raise ValueError(f"no magnitudes for {robot}: {path} does not exist and no DDPG models are loaded to "
                          f"compute them from (E19 uses the trained DDPG); pass DDPG models with --models or "
@@ -668,7 +673,7 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
     doc = {"robot": robot, "magnitudes": m["magnitudes"].tolist(), "mean_abs": m["mean_abs"].tolist(),
            "source": source, "agent": ddpg.name, "seeds": list(ddpg.seed_ids), "episodes": int(episodes),
            "episode_length": int(episode_length), "seed": int(seed),
-           "unperturbed_return_mean": m["return_mean"],
+           "unperturbed_return_mean": m["return_mean"], "unperturbed_returns": m["returns"].tolist(),
            "rule": "E19: M_i = mean |S_i| over unperturbed DDPG rollouts, rounded down to the first significant digit"}
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(doc, indent=2) + "\n")

@@ -58,8 +58,8 @@ def agents():
 @pytest.fixture(scope="module")
 def run1(cli, agents, tmp_path_factory):
     out = tmp_path_factory.mktemp("robustness")
-    results = cli.main(["--custom", AWGN, "--custom", IMPULSE, "--out", str(out), "--seed", str(SEED)],
-                       agents={ROBOT: agents})
+    results = cli.main(["--custom", AWGN, "--custom", IMPULSE, "--out", str(out), "--seed", str(SEED),
+                        "--gymnasium", "--gymnasium-episodes", "1"], agents={ROBOT: agents})
     return out, {r.experiment.id: r for r in results}
 
 
@@ -103,6 +103,15 @@ def test_end_to_end_csv_schema_and_figures(run1):
     assert timing["tiny-awgn"]["live_env_steps"] == sum(int(v.sum()) for v in g.lengths.values())
 
 
+def test_gymnasium_spot_check(run1):
+    out, _ = run1
+    rows = _rows(out / "tiny-awgn_gymnasium.csv")
+    assert tuple(rows[0]) == rb.GYM_COLUMNS
+    assert {r["condition"] for r in rows} == {"0", "1", "2"} and {r["agent"] for r in rows} == {"ddpg", "fsddpg"}
+    for r in rows:  # same starts, same noise draws: short pendulum episodes agree with CPU MuJoCo
+        assert abs(int(r["mjx_length"]) - int(r["gymnasium_length"])) <= 2, r
+
+
 def test_zero_noise_reproduces_unperturbed_exactly(run1):
     out, res = run1
     for exp_id in ("tiny-awgn", "tiny-impulse"):
@@ -115,8 +124,9 @@ def test_zero_noise_reproduces_unperturbed_exactly(run1):
             np.testing.assert_array_equal(g.returns[name][:, 0], res["tiny-awgn"].grid.returns[name][:, 0])
     # and matches jsnn.evaluate.rollout (the magnitude rollouts of the DDPG models use the grid's keys)
     mags = json.loads((out / f"magnitudes_{ROBOT}.json").read_text())
-    np.testing.assert_allclose(mags["unperturbed_return_mean"], res["tiny-awgn"].grid.returns["ddpg"][:, 0].mean(),
-                               rtol=1e-5)
+    assert mags["episodes"] == 15 and mags["episode_length"] == T and mags["seeds"] == [0, 1]
+    np.testing.assert_allclose(np.asarray(mags["unperturbed_returns"])[:, :2],
+                               res["tiny-awgn"].grid.returns["ddpg"][:, 0], rtol=1e-5)
     M = np.asarray(mags["magnitudes"])
     np.testing.assert_array_equal(M, envs.round_down_first_digit(mags["mean_abs"]))
 
