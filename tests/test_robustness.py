@@ -235,3 +235,28 @@ def test_chunking():
     chunk, n = rb.chunking(21, 10, 15, 1000)  # 150 envs per condition -> at most 6 per chunk
     assert chunk * 150 <= 1000 and chunk * n >= 21 and n == 4 and chunk == 6
     assert rb.chunking(3, 10, 15, 10) == (1, 3)  # at least one condition per chunk
+
+
+def test_load_agents_from_model_dirs(cli, agents, tmp_path):
+    """The CLI's model loading (jsnn.models layout: config.json, bounds.npz, best/seed_<k>/), no compile."""
+    from jsnn import config as config_lib
+    from jsnn.checkpoint import save_pytree
+
+    dirs = []
+    for a in agents:
+        d = tmp_path / f"{ROBOT}-{a.name}"
+        (d / "best").mkdir(parents=True)
+        cfg = TrainConfig(env=ROBOT, algo=a.name, actor_hidden=(16, 16), critic_hidden=(16, 16),
+                          critic_state_hidden=16, t_sim=4, total_steps=1000, eval_every=1000, learning_starts=0,
+                          batch_size=10)
+        config_lib.save(cfg, d / "config.json")
+        np.savez(d / "bounds.npz", s_min=-np.ones(4, np.float32), s_max=np.ones(4, np.float32))
+        for s in range(2):
+            save_pytree(d / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], a.params))
+        dirs.append(str(d))
+    loaded, config, source = cli.load_agents(ROBOT, dirs)
+    assert [a.name for a in loaded] == ["ddpg", "fsddpg"] and config.env == ROBOT and source.endswith("ddpg")
+    for a, b in zip(loaded, agents):
+        assert a.seed_ids == (0, 1) and a.agent.spiking == b.agent.spiking
+        for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
