@@ -101,18 +101,18 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
 
 
 def test_run_directory_safety(tmp_path):
-    cfg = _pendulum_config(total_steps=1000, seeds=1)
+    cfg = _pendulum_config()  # the resume test's config: its compiled programs come from the cache
     with pytest.raises(RunDirError, match="nothing to resume"):
         train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
     train_run(cfg, tmp_path / "a", progress=False, tensorboard=False)
-    other = cfg.replace(batch_size=8)
+    other = cfg.replace(batch_size=8)  # refused before anything compiles
     with pytest.raises(RunDirError, match="batch_size"):
         train_run(other, tmp_path / "a", progress=False, tensorboard=False)
 
 
 def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_path):
     # learning_starts = eval_every: the first chunk only collects (a good checkpoint), the second diverges.
-    cfg = _pendulum_config(learning_rate=1e30, learning_starts=1000, seeds=1)
+    cfg = _pendulum_config(learning_rate=1e30, learning_starts=1000)
     with pytest.raises(TrainingDiverged, match=r"step 2000 in seed 0"):
         train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
     assert (tmp_path / "run" / "checkpoints" / "LATEST").read_text().strip() == "step_000001000"
