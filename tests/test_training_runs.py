@@ -53,9 +53,10 @@ def _check_run_files(out, cfg):
     assert list((out / "tensorboard").glob("events.out.tfevents.*"))
 
 
-# Each run compiles three MJX programs (~1.5 min on 2 CPU cores): the default run covers both algorithms and
-# both robots with two runs; the other two pairs run with `pytest -m slow`.
-SMOKE = [("fsddpg", "hopper"), ("ddpg", "halfcheetah"),
+# Each run compiles three MJX programs (~1.5 min on 2 CPU cores): the default run keeps the main path
+# (FS-DDPG on Hopper; DDPG runs end to end in the InvertedPendulum tests below); `pytest -m slow` runs all four.
+SMOKE = [("fsddpg", "hopper"),
+         pytest.param("ddpg", "halfcheetah", marks=pytest.mark.slow),
          pytest.param("ddpg", "hopper", marks=pytest.mark.slow),
          pytest.param("fsddpg", "halfcheetah", marks=pytest.mark.slow)]
 
