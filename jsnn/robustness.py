@@ -27,6 +27,11 @@ agents and between conditions are paired. The per-episode key follows :func:`jsn
 (``k_reset, k_obs = split(key)``; step ``t`` draws from ``fold_in(k_obs, t)``), so one lane of the grid
 is exactly ``rollout(..., observe=noise, model=variant)``.
 
+Reproducibility: the same ``seed``, grid, ``max_batch`` and device give identical numbers. A different chunking
+(``max_batch``) changes only float rounding on a GPU (XLA picks kernels by batch shape; measured on an H100:
+at most 1.4e-3 on HalfCheetah returns of 1000 steps); both agents always run in the same program, so their
+comparison stays paired.
+
 Magnitudes M (E19): mean |S_i| of the true observations over unperturbed rollouts of the trained DDPG
 models (all seeds), rounded down to the first significant digit, one set per robot used for both agents
 (:func:`compute_magnitudes`, cached by :func:`load_or_compute_magnitudes`).
