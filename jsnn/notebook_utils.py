@@ -390,7 +390,8 @@ def rollout_strip(models, seed_index: int = 0, steps: int = 300, frames: int = 8
 # ---------------------------------------------------------------------------------------------- robustness
 def notebook_models(env_name: str, tiny: bool, run_dir="runs/robustness-notebook", log=print) -> list:
     """The models the robustness notebook compares: the shipped models/<env>-ddpg and -fsddpg where present;
-    else a finished run in `run_dir`; else train one (the quickstart's config, `tiny` or short) there."""
+    else a finished run in `run_dir`, or the quickstart notebook's finished run (runs/quickstart-<algo>-<env> of
+    the working directory); else train one there (the quickstart's config, `tiny` or short)."""
     from jsnn.models import load_models
 
     shipped = [d for d in (shipped_model_dir(env_name, a) for a in ("ddpg", "fsddpg")) if d is not None]
@@ -398,10 +399,13 @@ def notebook_models(env_name: str, tiny: bool, run_dir="runs/robustness-notebook
         log(f"shipped models: {[str(d) for d in shipped]}")
         return [load_models(d) for d in shipped]
     run_dir = pathlib.Path(run_dir)
+    cfg = quickstart_config(tiny) if tiny else quickstart_config(False, env=env_name)
+    quick = pathlib.Path("runs") / f"quickstart-{cfg.algo}-{cfg.env}"  # the quickstart notebook's run
+    if not (run_dir / "final_eval.json").is_file() and (quick / "final_eval.json").is_file():
+        run_dir = quick
     if not (run_dir / "final_eval.json").is_file():
         from jsnn.run import train_run
 
-        cfg = quickstart_config(tiny) if tiny else quickstart_config(False, env=env_name)
         bounds, source = find_bounds(cfg.env)
         log(f"no shipped models for {env_name}: training {cfg.algo} on {cfg.env} for {cfg.total_steps} steps in "
             f"{run_dir} ({source})")

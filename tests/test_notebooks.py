@@ -1,9 +1,10 @@
 """The notebooks in experiments/notebooks/ run top to bottom in tiny mode (JSNN_NOTEBOOK_TINY=1) on a CPU.
 
-Each notebook executes with nbclient in its own kernel, in a temporary working directory (so run directories
-and figures stay out of the repository). The kernels share the tests' persistent XLA compilation cache: the
-robustness notebook trains exactly the quickstart's tiny run, so its training programs come from the cache
-and both notebooks together stay near two minutes on two CPU cores (most of it MJX compilation).
+Each notebook executes with nbclient in its own kernel, in one temporary working directory (so run directories
+and figures stay out of the repository). The robustness notebook finds the quickstart's finished tiny run there
+instead of training again, and in tiny mode its two grids share one compiled program; the kernels also use the
+tests' persistent XLA compilation cache. Cold, both notebooks take about 125 s of CPU time (mostly MJX
+compilation: the quickstart's training run compiles three programs).
 """
 
 from __future__ import annotations
@@ -85,11 +86,10 @@ def test_notebooks_are_valid_and_have_colab_badges():
 
 
 def test_notebooks_run_in_tiny_mode(tmp_path, monkeypatch):
-    """Both notebooks, in order, each in its own kernel and working directory; fails on any cell error."""
+    """Both notebooks, in order, each in its own kernel, in one temporary working directory (the robustness
+    notebook finds the quickstart's finished run there instead of training again); fails on any cell error."""
     _kernel_env(monkeypatch)
-    quick_dir, robust_dir = tmp_path / "quickstart", tmp_path / "robustness"
-    quick_dir.mkdir()
-    robust_dir.mkdir()
+    quick_dir = robust_dir = tmp_path  # one working directory: the robustness notebook reuses the quickstart's run
 
     nb, t_quick = _run("quickstart", quick_dir)
     text = _text(nb)
@@ -104,6 +104,7 @@ def test_notebooks_run_in_tiny_mode(tmp_path, monkeypatch):
     for f in ("nb-impulse.csv", "nb-impulse_summary.csv", "nb-impulse_heatmap.png", "nb-impulse.png",
               "nb-mass.csv", "nb-mass.png"):
         assert (out / f).is_file(), f
-    assert "my-mass-under-noise" in _text(nb)
+    text = _text(nb)
+    assert "my-mass-under-noise" in text and "models of the run runs/quickstart-fsddpg-inverted_pendulum" in text
     assert _images(nb) >= 3
     print(f"notebooks in tiny mode: quickstart {t_quick:.0f} s + robustness {t_robust:.0f} s", file=sys.stderr)
