@@ -16,3 +16,7 @@ eval_every: 10000
 eval_episodes: 5
 total_steps: 1000000
 seeds: 5
+# Not in the study's table: initial weights of the spiking networks x3 (PyTorch default x init_gain). At the
+# PyTorch default the last hidden LIF layer is silent and the actor gets no gradient (RESULTS.md, diagnosis);
+# set init_gain: 1.0 for the literal PyTorch initialisation.
+init_gain: 3.0
