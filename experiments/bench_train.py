@@ -18,6 +18,46 @@ import time
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 
+def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, chunk_steps: int, chunks: int,
+                     overrides: list[str] | None = None) -> dict:
+    """Compile one training chunk of `chunk_steps` env steps per seed (learning from the first vector step),
+    then time `chunks` more. Returns env-steps/s per seed (`sps`) and all seeds (`sps_all`), ms per update
+    (all seeds together), compile s (compile + first chunk) and the config used."""
+    import jax
+    import numpy as np
+
+    from jsnn import config as config_lib
+    from jsnn.agents import make_agent
+    from jsnn.run import make_env
+    from jsnn.train import make_train
+
+    n = envs_per_seed
+    preset_env = env_name if config_lib.preset_path(algo, env_name).is_file() else "hopper"
+    cfg_overrides = [f"env={env_name}", f"seeds={seeds}", f"envs_per_seed={n}", f"learning_starts={n}",
+                     f"eval_every={chunk_steps}", f"total_steps={chunk_steps * (chunks + 1)}"] + list(overrides or [])
+    cfg = config_lib.load(algo, preset_env, overrides=cfg_overrides)
+    env, benv = make_env(cfg)
+    d = env.observation_size
+    bounds = (np.full(d, -1.0, np.float32), np.full(d, 1.0, np.float32)) if algo == "fsddpg" else None
+    trainer = make_train(cfg, benv, make_agent(cfg, env.action_size, bounds))
+    state = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(0), cfg.seeds))
+    vector_steps = cfg.eval_every // n
+    t0 = time.perf_counter()
+    state, _ = trainer.chunk_seeds(state, vector_steps)  # compile + first chunk (learning from step n)
+    jax.block_until_ready(state)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(chunks):
+        state, metrics = trainer.chunk_seeds(state, vector_steps)
+    jax.block_until_ready(state)
+    dt = (time.perf_counter() - t0) / chunks
+    sps = cfg.eval_every / dt
+    updates = vector_steps * cfg.updates_per_step
+    return {"algo": algo, "env": env_name, "seeds": cfg.seeds, "envs_per_seed": n, "sps": sps,
+            "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
+            "updates_per_step": cfg.updates_per_step, "batch_size": cfg.batch_size, "config": cfg}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
@@ -31,12 +71,6 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     import jax
-    import numpy as np
-
-    from jsnn import config as config_lib
-    from jsnn.agents import make_agent
-    from jsnn.run import make_env
-    from jsnn.train import make_train
 
     extra = list(args.set)
     if args.quick:
@@ -50,28 +84,10 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|---|")
     for algo in args.algos:
         for n in args.envs_per_seed:
-            overrides = [f"seeds={args.seeds}", f"envs_per_seed={n}", f"learning_starts={n}",
-                         f"eval_every={args.chunk_steps}", f"total_steps={args.chunk_steps * (args.chunks + 1)}"] + extra
-            cfg = config_lib.load(algo, args.env, overrides=overrides)
-            env, benv = make_env(cfg)
-            d = env.observation_size
-            bounds = (np.full(d, -1.0, np.float32), np.full(d, 1.0, np.float32)) if algo == "fsddpg" else None
-            trainer = make_train(cfg, benv, make_agent(cfg, env.action_size, bounds))
-            state = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(0), cfg.seeds))
-            vector_steps = cfg.eval_every // n
-            t0 = time.perf_counter()
-            state, _ = trainer.chunk_seeds(state, vector_steps)  # compile + first chunk (learning from step n)
-            jax.block_until_ready(state)
-            compile_s = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            for _ in range(args.chunks):
-                state, metrics = trainer.chunk_seeds(state, vector_steps)
-            jax.block_until_ready(state)
-            dt = (time.perf_counter() - t0) / args.chunks
-            sps = cfg.eval_every / dt
-            updates = vector_steps * cfg.updates_per_step
-            print(f"| {algo} | {n} | {cfg.updates_per_step} | {cfg.batch_size} | {sps:,.0f} | {sps * cfg.seeds:,.0f} | "
-                  f"{1e3 * dt / updates:.3f} | {compile_s:.1f} | {1e6 / sps / 60:.1f} |", flush=True)
+            r = measure_training(algo, args.env, args.seeds, n, args.chunk_steps, args.chunks, extra)
+            print(f"| {algo} | {n} | {r['updates_per_step']} | {r['batch_size']} | {r['sps']:,.0f} | "
+                  f"{r['sps_all']:,.0f} | {r['ms_per_update']:.3f} | {r['compile_s']:.1f} | "
+                  f"{1e6 / r['sps'] / 60:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
