@@ -189,15 +189,34 @@ def _precision_ctx(precision: str | None):
     return jax.default_matmul_precision(precision)
 
 
+_INIT_CACHE: dict[Any, Any] = {}
+
+
+def _base_state(cfg, replay_rows: int):
+    """One seed's initial TrainState for the update bench, built once per network config (the seed count does
+    not change the networks) and returned as a fresh copy (the timed program donates its input)."""
+    import jax
+    import jax.numpy as jnp
+
+    key = (dataclasses.replace(cfg, seeds=1), replay_rows)
+    if key not in _INIT_CACHE:
+        trainer, init = make_update_bench(cfg, replay_rows)
+        _INIT_CACHE[key] = (trainer, jax.jit(init)(jax.random.PRNGKey(0)))
+    trainer, state = _INIT_CACHE[key]
+    return trainer, jax.tree.map(jnp.copy, state)
+
+
 def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None):
     """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds.
-    Returns a dict with ms, compile_s and whether the last loss is finite."""
+    Every seed starts from the same parameters (the work per update does not depend on their values) and
+    samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite."""
     import jax
+    import jax.numpy as jnp
     import numpy as np
 
-    trainer, init = make_update_bench(cfg, replay_rows)
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    state = jax.jit(jax.vmap(init))(keys) if seeds > 1 else jax.jit(init)(keys[0])
+    trainer, state = _base_state(cfg, replay_rows)
+    if seeds > 1:
+        state = jax.tree.map(lambda x: jnp.repeat(x[None], seeds, axis=0), state)
 
     def many(state, key):
         state, metrics = jax.lax.scan(trainer.update, state, jax.random.split(key, scan))
@@ -293,6 +312,7 @@ class Report:
     def __call__(self, line: str = ""):
         self.lines.append(line)
         print(line, flush=True)
+        self.save()  # as it goes: a run stopped at its time limit keeps what it measured
 
     def table(self, header: list[str], rows: list[list[Any]]):
         self("| " + " | ".join(header) + " |")
@@ -358,7 +378,9 @@ def main(argv=None):
     ap.add_argument("--sb3-learning-starts", type=int, default=1000)
     ap.add_argument("--matmul-n", type=int, default=8192)
     ap.add_argument("--mjx-steps", type=int, default=1000, help="control steps per timed call of the raw env")
-    ap.add_argument("--out", default=None, help="also write the markdown here")
+    ap.add_argument("--out", default=None, help="also write the markdown here (rewritten as the run goes)")
+    ap.add_argument("--compilation-cache", default=None,
+                    help="persistent XLA compilation cache directory (a rerun on the same machine skips compiles)")
     args = ap.parse_args(argv)
     sb3_buffer = 2_000_000
     train_extra: list[str] = []
@@ -373,9 +395,15 @@ def main(argv=None):
                        "scan_unroll=1", "batch_size=16"]
     args.env = args.env or "hopper"
     skip = set(args.skip)
+    if args.quick and "jax" not in sys.modules:  # compile fast, run slow: quick programs are tiny
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
+                                   " --xla_llvm_disable_expensive_passes=true").strip()
 
     import jax
 
+    if args.compilation_cache:
+        jax.config.update("jax_compilation_cache_dir", args.compilation_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     if args.quick:
         with contextlib.suppress(ImportError):
             import torch
