@@ -27,6 +27,10 @@ agents and between conditions are paired. The per-episode key follows :func:`jsn
 (``k_reset, k_obs = split(key)``; step ``t`` draws from ``fold_in(k_obs, t)``), so one lane of the grid
 is exactly ``rollout(..., observe=noise, model=variant)``.
 
+Devices: with several devices the condition axis is sharded over all of them (jsnn.sharding; each device
+runs its block of conditions, chunked by ``max_batch`` per device); the episode keys depend on (seed, episode)
+only, so the numbers are the one-device numbers up to the chunking's float rounding (identical on CPU).
+
 Reproducibility: the same ``seed``, grid, ``max_batch`` and device give identical numbers. A different chunking
 (``max_batch``) changes only float rounding on a GPU (XLA picks kernels by batch shape; measured on an H100:
 at most 1.4e-3 on HalfCheetah returns of 1000 steps); both agents always run in the same program, so their
@@ -431,8 +435,11 @@ def episode_keys(seed: int, num_conditions: int, episodes: int, independent_cond
     return jax.vmap(lambda g: jax.vmap(lambda k: jax.random.fold_in(k, g))(ep))(jnp.arange(num_conditions))
 
 
-def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bool = False):
+def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bool = False, mesh=None):
     """The jitted grid evaluation ``program(params, noise, model, keys, mags, chunk)``.
+
+    With a device ``mesh`` (jsnn.sharding) the condition axis G is sharded over its devices (G a multiple of
+    devices x chunk): each device runs this program on its block of conditions (its own chunks and early stop).
 
     ``agents``: jsnn Agents (one per lane group); ``params``: a tuple of their stacked parameters [S_a, ...];
     ``noise``: stacked SensorNoise [G]; ``model``: batched mjx.Model [G] or None (the base model for all);
@@ -524,7 +531,18 @@ def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bo
 
         return {k: merge(v, 2 if k.endswith("_obs") else 1) for k, v in out.items()}
 
-    return jax.jit(program, static_argnames=("chunk",))
+    if mesh is None:
+        return jax.jit(program, static_argnames=("chunk",))
+    from jax.sharding import PartitionSpec as P
+
+    from jsnn.sharding import AXIS, shard_jit
+
+    out_specs = {k: P(None, AXIS) for k in ("returns", "lengths", "noise_sum", "steps_run")}
+    if trace:
+        out_specs.update({k: P(None, None, AXIS) for k in ("true_obs", "seen_obs")})
+    sharded = shard_jit(program, mesh, in_specs=(P(), P(AXIS), P(AXIS), P(AXIS), P()), out_specs=out_specs,
+                        static_argnums=(5,))
+    return lambda params, noise, model, keys, mags, chunk: sharded(params, noise, model, keys, mags, chunk)
 
 
 @dataclasses.dataclass
@@ -564,10 +582,10 @@ def chunking(num_conditions: int, lanes: int, episodes: int, max_batch: Optional
 _PROGRAMS: dict[Any, Any] = {}
 
 
-def _program_for(env, agents, episode_length, trace):
-    key = (id(env), tuple(id(a.agent) for a in agents), int(episode_length), bool(trace))
+def _program_for(env, agents, episode_length, trace, mesh=None):
+    key = (id(env), tuple(id(a.agent) for a in agents), int(episode_length), bool(trace), mesh)
     if key not in _PROGRAMS:
-        _PROGRAMS[key] = (make_grid_program(env, [a.agent for a in agents], episode_length, trace), env,
+        _PROGRAMS[key] = (make_grid_program(env, [a.agent for a in agents], episode_length, trace, mesh), env,
                           [a.agent for a in agents])  # keep the objects alive so ids stay unique
     return _PROGRAMS[key][0]
 
@@ -575,21 +593,29 @@ def _program_for(env, agents, episode_length, trace):
 def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Condition], magnitudes,
                   *, episodes: int, episode_length: int, seed: int = 0, max_batch: Optional[int] = None,
                   independent_conditions: bool = False, trace: bool = False,
-                  timing_repeat: int = 1) -> GridResult:
+                  timing_repeat: int = 1, shard: bool = True) -> GridResult:
     """Evaluate every seed of every agent on every condition for ``episodes`` episodes in one program.
 
-    ``timing_repeat`` > 1 calls the program again and reports the last call's seconds (compile excluded)."""
+    ``timing_repeat`` > 1 calls the program again and reports the last call's seconds (compile excluded).
+    With several devices the conditions are sharded over all of them (``shard=False`` or JSNN_SHARDING=0: one
+    device): each device takes ceil(G / devices) conditions (padded with copies of the last one, dropped),
+    chunked by ``max_batch`` per device; ``num_chunks`` counts the chunks of all devices, ``batch`` is one
+    chunk's environments on one device."""
     import time
 
     import envs
+
+    from jsnn import sharding
 
     names = [a.name for a in agents]
     if len(set(names)) != len(names):
         raise ValueError(f"agent names must be unique, got {names}")
     G, E = len(conditions), int(episodes)
     lanes = sum(a.num_seeds for a in agents)
-    chunk, n = chunking(G, lanes, E, max_batch)
-    pad = chunk * n - G
+    mesh = sharding.data_mesh(shard)
+    D = sharding.mesh_size(mesh)
+    chunk, n = chunking(math.ceil(G / D), lanes, E, max_batch)  # per device
+    pad = D * chunk * n - G
     padded = list(conditions) + [conditions[-1]] * pad
     noise = envs.stack_noise([cd.noise for cd in padded])
     if all(cd.variant.is_identity() for cd in padded):
@@ -602,12 +628,15 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
     if mags.shape != (env.observation_size,):
         raise ValueError(f"magnitudes must have shape ({env.observation_size},), got {mags.shape}")
     params = tuple(jax.tree.map(jnp.asarray, a.params) for a in agents)
-    program = _program_for(env, agents, episode_length, trace)
+    if mesh is not None:
+        params = sharding.put_replicated(params, mesh)
+        noise, model, keys = sharding.put_sharded((noise, model, keys), mesh)
+    program = _program_for(env, agents, episode_length, trace, mesh)
     for _ in range(max(1, int(timing_repeat))):  # repeat > 1: time a call of the compiled program
         t0 = time.perf_counter()
         out = jax.block_until_ready(program(params, noise, model, keys, mags, chunk=chunk))
         seconds = time.perf_counter() - t0
-    out = {k: np.asarray(v) for k, v in out.items()}
+    out = {k: sharding.to_host(v) for k, v in out.items()}
     batched_steps = int(out["steps_run"][0, ::chunk, 0].astype(np.int64).sum()) * lanes * chunk * E
     returns, lengths, nsum, steps, tr = {}, {}, {}, {}, ({} if trace else None)
     l0 = 0
@@ -620,7 +649,7 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
         if trace:
             tr[a.name] = {k: out[k][:, sl, :G] for k in ("true_obs", "seen_obs")}
         l0 += a.num_seeds
-    return GridResult(returns, lengths, {a.name: a.seed_ids for a in agents}, chunk, n, lanes * chunk * E,
+    return GridResult(returns, lengths, {a.name: a.seed_ids for a in agents}, chunk, D * n, lanes * chunk * E,
                       seconds, nsum, steps, tr, batched_steps)
 
 

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jsnn import config as config_lib
+from jsnn import sharding
 from jsnn.agents import make_agent
 from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
@@ -113,11 +114,16 @@ class RunResult:
 
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
               resume: bool = False, force: bool = False, max_minutes: float | None = None,
-              progress: bool = True, tensorboard: bool = True) -> RunResult:
+              progress: bool = True, tensorboard: bool = True, shard: bool = True) -> RunResult:
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
     Stops cleanly (checkpoint written) once `max_minutes` have passed; `resume=True` continues from the last
     checkpoint and gives the same numbers as an uninterrupted run.
+
+    With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
+    (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
+    reads the state: checkpoints, snapshots, metrics); `shard=False` or JSNN_SHARDING=0 keeps everything on one
+    device. Same numbers either way.
     """
     out = pathlib.Path(out_dir)
     if config.algo == "fsddpg" and bounds is None:
@@ -133,20 +139,27 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
 
     env, batched = make_env(config)
     agent = make_agent(config, env.action_size, bounds)
-    trainer = make_train(config, batched, agent)
-    evaluate = make_evaluator(env, agent, config.episode_length)
+    mesh = sharding.data_mesh(shard)
+    seeds_padded = sharding.padded_size(config.seeds, mesh)
+    if mesh is not None:
+        print(f"sharding {config.seeds} seeds over {sharding.describe(mesh)}"
+              + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
+                 if seeds_padded != config.seeds else ""))
+    trainer = make_train(config, batched, agent, mesh)
+    evaluate = sharding.data_parallel(make_evaluator(env, agent, config.episode_length), mesh)
+    host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
     ckpt = CheckpointDir(out)
     root_key = jax.random.PRNGKey(config.seed)
     seed_keys = jax.random.split(jax.random.fold_in(root_key, 0), config.seeds)
     eval_root = jax.random.fold_in(root_key, 1)
 
-    state = trainer.init_seeds(seed_keys)
-    best_actor = jax.tree.map(np.asarray, state.actor)
+    state = trainer.init_seeds(sharding.pad_leading(seed_keys, seeds_padded))  # placed seed-sharded
+    best_actor = jax.tree.map(sharding.to_host, host_view(state.actor))
     host: dict[str, Any] = {"steps": 0, "best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
                             "rows": [], "wall_seconds": 0.0}
     if resume and ckpt.latest() is not None:
-        restored, host = ckpt.restore({"train": state, "best_actor": best_actor})
-        state = jax.tree.map(jnp.asarray, restored["train"])
+        restored, host = ckpt.restore({"train": host_view(state), "best_actor": best_actor})
+        state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
     elif resume:
         raise RunDirError(f"nothing to resume in {out}: no checkpoint yet")
@@ -162,13 +175,13 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         end = steps + config.eval_every
         t0 = time.time()
         state, metrics = trainer.chunk_seeds(state, config.eval_every // config.envs_per_seed)
-        metrics = jax.tree.map(np.asarray, metrics)
+        metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         sps = (end - steps) * config.seeds / max(time.time() - t0, 1e-9)
-        _check_finite(state, metrics, end)
+        _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
         if bar is not None:
             bar.update(end - steps)
         steps = end
-        pending.append((steps, jax.tree.map(np.asarray, state.actor), metrics, sps))
+        pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
         if pending and (len(pending) >= config.eval_group or finished):
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
@@ -176,7 +189,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             pending = []
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
-            ckpt.save(steps, {"train": state, "best_actor": best_actor}, host)
+            ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
             _write_metrics(out, host["rows"])
             _plot_learning_curve(out, host["rows"], config)
             if writer is not None:
@@ -229,7 +242,7 @@ def _evaluate_slots(config, evaluate, params_slots: list, key_slots: list):
         n = len(ps)
         ps = ps + [ps[-1]] * (g - n)
         ks = ks + [ks[-1]] * (g - n)
-        res = jax.tree.map(np.asarray, evaluate(_stack(ps), jnp.stack(ks)))
+        res = jax.tree.map(sharding.to_host, evaluate(_stack(ps), jnp.stack(ks)))
         results.append(jax.tree.map(lambda x: x[:n], res))
     return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
 

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.sharding import PartitionSpec as P
 
 from jsnn import losses
 from jsnn.agents import Agent
@@ -57,6 +58,7 @@ class Trainer:
     agent: Agent
     optimizer: optax.GradientTransformation
     noise_params: NoiseParams
+    mesh: Any = None  # jax.sharding.Mesh: shard the seed axis over its devices (jsnn.sharding); None = one device
 
     # ---- one seed -------------------------------------------------------------------------------
     def init(self, key: jax.Array) -> TrainState:
@@ -162,13 +164,24 @@ class Trainer:
     # ---- all seeds, jitted ------------------------------------------------------------------------
     @functools.cached_property
     def init_seeds(self) -> Callable[[jax.Array], TrainState]:
-        """keys [S, 2] -> TrainState with a leading seed axis."""
-        return jax.jit(jax.vmap(self.init))
+        """keys [S, 2] -> TrainState with a leading seed axis. With a mesh (S a multiple of its size) the state
+        is built by the one-device program (the same compiled init) and then placed seed-sharded."""
+        init = jax.jit(jax.vmap(self.init))
+        if self.mesh is None:
+            return init
+        from jsnn.sharding import put_sharded
+
+        return lambda keys: put_sharded(init(keys), self.mesh)
 
     @functools.cached_property
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
         """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
         fn = lambda state, n: jax.vmap(lambda s: self.chunk(s, n))(state)
+        if self.mesh is not None:  # every device runs the vmapped chunk on its block of seeds
+            from jsnn.sharding import AXIS, shard_jit
+
+            return shard_jit(fn, self.mesh, in_specs=(P(AXIS),), out_specs=(P(AXIS), P(AXIS)),
+                             static_argnums=(1,), donate_argnums=(0,))
         return jax.jit(fn, static_argnums=(1,), donate_argnums=(0,))
 
 
@@ -177,9 +190,10 @@ def make_noise_params(config: TrainConfig) -> NoiseParams:
                        kind=config.noise)
 
 
-def make_train(config: TrainConfig, env, agent: Agent) -> Trainer:
-    """The learner for `config` on a batched env (envs_per_seed environments) with `agent`."""
+def make_train(config: TrainConfig, env, agent: Agent, mesh=None) -> Trainer:
+    """The learner for `config` on a batched env (envs_per_seed environments) with `agent`; with a device
+    `mesh` (jsnn.sharding.data_mesh) the seed axis is sharded over its devices."""
     if getattr(env, "num_envs", config.envs_per_seed) != config.envs_per_seed:
         raise ValueError(f"env has {env.num_envs} environments but config.envs_per_seed={config.envs_per_seed}")
     optimizer = losses.torch_rmsprop(config.learning_rate, config.rmsprop_decay, config.rmsprop_eps)
-    return Trainer(config, env, agent, optimizer, make_noise_params(config))
+    return Trainer(config, env, agent, optimizer, make_noise_params(config), mesh)
