@@ -13,15 +13,16 @@ device; under plain GSPMD its ``any(alive)`` would become a cross-device reducti
 Padding (choice): a leading axis that does not divide by the device count is padded with copies of its last
 row (5 seeds on 4 devices -> 8 rows, 2 per device) and the copies are dropped afterwards. The rows are
 independent, so the real rows compute exactly what they compute unpadded; per device this is the same work as
-ceil(n / devices) rows, never more (replication would make every device run all n rows). Training keeps its
-state padded between chunks (the replay buffers are not copied every chunk) and drops the padding only where
-the host reads the state (checkpoints, evaluation snapshots, metrics), so checkpoints hold exactly
+ceil(n / devices) rows, never more (replication would make every device run all n rows). Training builds the
+initial state with the one-device init program and places it seed-sharded (``Trainer.init_seeds``), keeps it
+padded between chunks (the replay buffers are not copied every chunk) and drops the padding only where the
+host reads the state (checkpoints, evaluation snapshots, metrics), so checkpoints hold exactly
 ``config.seeds`` rows and resume on any number of devices.
 
 Numbers: one device runs the previous, unsharded code path unchanged. With N devices each device runs the
-vmapped program on a smaller batch; on CPU the results are identical (tests/test_sharding.py); on GPUs XLA may
-pick other kernels for another batch size, which changes float rounding only (as ``max_batch`` does in
-jsnn.robustness).
+vmapped program on a smaller batch, and XLA may pick other kernels for another batch size, which changes float
+rounding only (as ``max_batch`` does in jsnn.robustness). Measured on 4 virtual CPU devices
+(tests/test_sharding.py): robustness grids bitwise equal, training state within 2e-7 after two chunks.
 
 Switch off with the environment variable ``JSNN_SHARDING=0`` (or ``shard=False`` in jsnn.run.train_run and
 jsnn.robustness.evaluate_grid); a subset of GPUs is chosen as usual with ``CUDA_VISIBLE_DEVICES``.
