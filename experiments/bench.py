@@ -292,6 +292,8 @@ def import_peer(name: str):
         return importlib.import_module(f"peers.{name}"), None
     except ImportError as e:
         return None, f"skipped: {e.name or e} not installed"
+    except Exception as e:  # noqa: BLE001 - a broken install is reported, not fatal
+        return None, f"skipped: import failed ({type(e).__name__}: {str(e)[:80]})"
 
 
 def _fmt(x, spec=",.3f", none="-"):
@@ -482,11 +484,12 @@ def main(argv=None):
     fp = args.precisions[0]
     results["jsnn_1"] = (jsnn_upd.get((1, fp)) or {}).get("ms")
     results["jsnn_S"] = {p: (jsnn_upd.get((args.seeds, p)) or {}).get("ms") for p in args.precisions}
-    if results["norse_eager_ms"] and results["jsnn_S"].get(fp):
-        rep(f"Norse eager (1 seed, fastest layout) / jsnn ({args.seeds} seeds, {fp}): "
-            f"{results['norse_eager_ms'] / results['jsnn_S'][fp]:.1f}x; per seed: "
-            f"{args.seeds * results['norse_eager_ms'] / results['jsnn_S'][fp]:.1f}x.")
-        rep()
+    for name in ("eager", "compiled"):
+        peer_ms, ours = results[f"norse_{name}_ms"], results["jsnn_S"].get(fp)
+        if peer_ms and ours:
+            rep(f"Norse {name} (1 seed, fastest variant) / jsnn ({args.seeds} seeds, {fp}): {peer_ms / ours:,.1f}x; "
+                f"per seed: {args.seeds * peer_ms / ours:,.1f}x.")
+            rep()
 
     # ---- 2. training
     rows = []

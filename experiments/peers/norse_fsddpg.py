@@ -19,7 +19,9 @@ alpha=100) (SuperSpike, beta 100), dt 0.001.
 
 Norse 1.1's feed-forward LIF step adds the new input to the synaptic current *before* integrating (SPEC's E5
 comes last); that shifts the input by one step but does the same work per step, so it does not change the
-timing. Norse's code is only imported and called here.
+timing. Every cell gets an explicit zero state (v = 0, i = 0, SPEC section 1) rather than Norse's default,
+which starts v at v_leak (0.3 for the encoder) and sets requires_grad on it (a graph break for torch.compile).
+Norse's code is only imported and called here.
 
 Two layouts of the time loop:
   "layer": each Linear runs once on all T steps ([T, B, n] @ W), then the cell loops over T (the fast way for
@@ -46,6 +48,9 @@ from torch import nn
 
 import norse
 from norse.torch import LICell, LIFBoxCell, LIFCell, LIFBoxParameters, LIFParameters, LIParameters
+from norse.torch.functional.leaky_integrator import LIState
+from norse.torch.functional.lif import LIFFeedForwardState
+from norse.torch.functional.lif_box import LIFBoxFeedForwardState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,16 +102,30 @@ class MinMaxEncoder(nn.Module):
         s = torch.clamp(obs, self.s_min, self.s_max)
         x = torch.relu(torch.cat([s, -s], dim=-1))
         current = self.a + self.live * (x - self.lo) * (self.b - self.a) / self.span
-        state, out = None, []
+        state, out = zero_state(self.cell, current), []
         for _ in range(self.t_sim):
             z, state = self.cell(current, state)
             out.append(z)
         return torch.stack(out)
 
 
+def zero_state(cell: nn.Module, like: torch.Tensor):
+    """v = 0, i = 0 for `cell`, shaped like one step of its input (SPEC section 1: every presentation starts from
+    zero state). Passed explicitly: Norse's own initial state starts v at v_leak and sets requires_grad on it,
+    which also breaks torch.compile's graph."""
+    zeros = torch.zeros_like(like)
+    if isinstance(cell, LIFCell):
+        return LIFFeedForwardState(v=zeros, i=torch.zeros_like(like))
+    if isinstance(cell, LICell):
+        return LIState(v=zeros, i=torch.zeros_like(like))
+    if isinstance(cell, LIFBoxCell):
+        return LIFBoxFeedForwardState(v=zeros)
+    raise TypeError(f"no zero state for {type(cell).__name__}")
+
+
 def _run_cell(cell: nn.Module, currents: torch.Tensor) -> torch.Tensor:
-    """Loop a Norse cell over the leading T axis of precomputed currents [T, B, n]."""
-    state, out = None, []
+    """Loop a Norse cell over the leading T axis of precomputed currents [T, B, n] from zero state."""
+    state, out = zero_state(cell, currents[0]), []
     for x_t in currents:
         z, state = cell(x_t, state)
         out.append(z)
@@ -135,8 +154,10 @@ class SpikingActor(nn.Module):
             out = []
             for x in spikes:
                 for k, (fc, lif) in enumerate(zip(self.fcs, self.lifs)):
-                    x, states[k] = lif(fc(x), states[k])
-                v, states[-1] = self.li(self.out(x), states[-1])
+                    current = fc(x)
+                    x, states[k] = lif(current, states[k] if states[k] is not None else zero_state(lif, current))
+                current = self.out(x)
+                v, states[-1] = self.li(current, states[-1] if states[-1] is not None else zero_state(self.li, current))
                 out.append(v)
             content = torch.stack(out)
         return torch.tanh(content.mean(0)), content
@@ -165,11 +186,15 @@ class SpikingCritic(nn.Module):
         else:
             ss = sa = sh = so = None
             out = []
+
+            def step(cell, current, state):
+                return cell(current, state if state is not None else zero_state(cell, current))
+
             for x_t, c_t in zip(spikes, content):
-                s, ss = self.state_lif(self.state_fc(x_t), ss)
-                a, sa = self.action_lif(self.action_fc(c_t), sa)
-                h, sh = self.hidden_lif(self.hidden_fc(torch.cat([s, a], dim=-1)), sh)
-                v_t, so = self.li(self.out(h), so)
+                s, ss = step(self.state_lif, self.state_fc(x_t), ss)
+                a, sa = step(self.action_lif, self.action_fc(c_t), sa)
+                h, sh = step(self.hidden_lif, self.hidden_fc(torch.cat([s, a], dim=-1)), sh)
+                v_t, so = step(self.li, self.out(h), so)
                 out.append(v_t)
             v = torch.stack(out)
         return v.mean(0)[..., 0]
@@ -304,6 +329,7 @@ def main(argv=None):
         cfg = dataclasses.replace(cfg, t_sim=8, actor_hidden=(32, 32), critic_state_hidden=32, critic_hidden=32,
                                   replay_size=1000)
         args.compile_modes, args.repeats = [], 3
+        torch.set_num_threads(1)  # shared CPU machines: more threads only contend
     print(f"Norse FS-DDPG update, {versions()}, batch {cfg.batch}, T {cfg.t_sim}")
     print("| layout | mode | ms per update | first call s |\n|---|---|---|---|")
     for layout in args.layouts:

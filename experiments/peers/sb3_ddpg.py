@@ -99,6 +99,7 @@ def main(argv=None):
     buffer_size = HOPPER_DDPG["buffer_size"]
     if args.quick:
         args.steps, args.learning_starts, buffer_size = 200, 100, 10_000
+        torch.set_num_threads(1)  # shared CPU machines: more threads only contend
     r = measure(args.env_id, args.steps, args.learning_starts, buffer_size, args.device)
     print(f"SB3 DDPG {r['env_id']} ({versions()}, device {r['device']}): {r['sps']:,.0f} env-steps/s learning "
           f"({r['steps']} steps), {r['collect_sps']:,.0f} collecting ({r['learning_starts']} steps)")
