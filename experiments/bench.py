@@ -612,7 +612,7 @@ def main(argv=None):
         [f"FS-DDPG update ({args.seeds} seeds) over its float32 FLOP ceiling", f"<= {GOAL_CEILING:.0f}x",
          _fmt(off.get("float32"), ",.1f") + ("x" if off.get("float32") else ""),
          verdict(off.get("float32"), GOAL_CEILING, False)],
-        [f"(same, tensorfloat32: speed only, returns not checked)", f"<= {GOAL_CEILING:.0f}x",
+        ["(same, tensorfloat32: speed only, returns not checked)", f"<= {GOAL_CEILING:.0f}x",
          _fmt(off.get("tensorfloat32"), ",.1f") + ("x" if off.get("tensorfloat32") else ""),
          verdict(off.get("tensorfloat32"), GOAL_CEILING, False)],
     ]
