@@ -89,7 +89,8 @@ def test_padding_helpers(quick):
 @pytest.mark.slow
 def test_mjx_trainer_and_physics_grid_sharded_equal_one_device(tmp_path):
     info = _run_worker("mjx", tmp_path)
-    _assert_same(_npz(tmp_path / "train_ref.npz"), _npz(tmp_path / "train_sharded.npz"))
+    # float32 rounding of another per-device batch (measured: 2.2e-7 abs on the actor after two chunks)
+    _assert_same(_npz(tmp_path / "train_ref.npz"), _npz(tmp_path / "train_sharded.npz"), rtol=1e-5, atol=1e-6)
     _assert_same(_npz(tmp_path / "grid_ref.npz"), _npz(tmp_path / "grid_sharded.npz"))
     assert info["train"]["all_leaves_sharded"] and info["grid"]["input_devices"] == DEVICES
 
@@ -234,8 +235,8 @@ def _worker_quick(out: pathlib.Path, toy: bool) -> dict:
         g[f"{name}_chunks"] = grid.num_chunks
         arrays = {}
         for a in grid.agents:
-            arrays.update({f"{a}/returns": grid.returns[a], f"{a}/lengths": grid.lengths[a],
-                           f"{a}/noise_sum": grid.noise_sum[a]})
+            # not noise_sum / steps_run: they sum over the loop's steps, which end per chunk (chunking-dependent)
+            arrays.update({f"{a}/returns": grid.returns[a], f"{a}/lengths": grid.lengths[a]})
         np.savez(out / f"grid_{name}.npz", **arrays)
     sharding.put_sharded = orig_put
     g["input_devices"] = min(seen_devices) if seen_devices else 0
