@@ -66,9 +66,17 @@ def restore_pytree(path: pathlib.Path, like: Any) -> Any:
         restored = ocp.StandardCheckpointer().restore(path, abstract)
     except (ValueError, KeyError) as e:
         raise CheckpointError(f"checkpoint {path} does not match this run's state: {e}") from None
-    leaves, treedef = jax.tree_util.tree_flatten(like)
-    out = [np.asarray(restored[f"leaf_{i:05d}"], dtype=np.asarray(x).dtype) if np.size(x) > 0 else np.asarray(x)
-           for i, x in enumerate(leaves)]
+    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
+    out = []
+    for i, (leaf_path, x) in enumerate(leaves_with_path):
+        if np.size(x) == 0:
+            out.append(np.asarray(x))
+            continue
+        r = np.asarray(restored[f"leaf_{i:05d}"], dtype=np.asarray(x).dtype)
+        if r.shape != np.shape(x):
+            raise CheckpointError(f"checkpoint {path} does not match this run's state: "
+                                  f"{jax.tree_util.keystr(leaf_path)} has shape {r.shape}, expected {np.shape(x)}")
+        out.append(r)
     return jax.tree_util.tree_unflatten(treedef, out)
 
 

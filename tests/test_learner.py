@@ -202,3 +202,19 @@ def test_config_file_and_overrides(tmp_path):
     assert config_lib.load("ddpg", "hopper", str(j)).gamma == 0.9
     with pytest.raises(ConfigError, match="not found"):
         config_lib.load("ddpg", "hopper", str(tmp_path / "missing.yaml"))
+
+
+def test_checkpoint_round_trip_and_shape_mismatch(tmp_path):
+    from jsnn.checkpoint import CheckpointError, restore_pytree, save_pytree
+
+    tree = {"w": np.arange(6, dtype=np.float32).reshape(2, 3), "empty": np.zeros((0,), np.float32),
+            "n": np.asarray(3, np.int32)}
+    save_pytree(tmp_path / "ck", tree)
+    back = restore_pytree(tmp_path / "ck", tree)
+    np.testing.assert_array_equal(back["w"], tree["w"])
+    assert back["empty"].shape == (0,) and int(back["n"]) == 3
+    wrong = dict(tree, w=np.zeros((3, 2), np.float32))
+    with pytest.raises(CheckpointError, match="shape"):
+        restore_pytree(tmp_path / "ck", wrong)
+    with pytest.raises(CheckpointError, match="not found"):
+        restore_pytree(tmp_path / "missing", tree)
