@@ -101,19 +101,6 @@ def flops_of_config(cfg, obs_size: int = OBS, n_act: int = ACT) -> dict[str, flo
                                cfg.critic_state_hidden, tuple(cfg.critic_hidden[1:]))
 
 
-def xla_flops(compiled) -> float | None:
-    """XLA's cost-analysis FLOPs of a compiled program (all ops, not only matmuls), or None."""
-    try:
-        cost = compiled.cost_analysis()
-    except Exception:  # noqa: BLE001 - not every backend reports costs
-        return None
-    if isinstance(cost, (list, tuple)):
-        cost = cost[0] if cost else None
-    if not cost or "flops" not in cost:
-        return None
-    return float(cost["flops"])
-
-
 def stablehlo_dot_flops(lowered) -> float:
     """2 x MACs of every dot_general in a lowered (not yet optimised) program: JAX's matmuls exactly."""
     import re
