@@ -117,7 +117,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
               progress: bool = True, tensorboard: bool = True, shard: bool = True) -> RunResult:
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
-    Stops cleanly (checkpoint written) once `max_minutes` have passed; `resume=True` continues from the last
+    Stops cleanly once `max_minutes` have passed (checked after every chunk: the snapshots not yet evaluated are
+    evaluated, then a checkpoint is written); `resume=True` continues from the last
     checkpoint and gives the same numbers as an uninterrupted run.
 
     With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
@@ -183,7 +184,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         steps = end
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
-        if pending and (len(pending) >= config.eval_group or finished):
+        time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes
+        if pending and (len(pending) >= config.eval_group or finished or time_up):
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
             host["rows"].extend(rows)
             pending = []
@@ -197,7 +199,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             if bar is not None:
                 last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
                 bar.set_postfix(eval_return=f"{np.mean(last):.0f}", sps=f"{sps:.0f}")
-            if max_minutes is not None and not finished and (time.time() - start) / 60.0 >= max_minutes:
+            else:
+                _log_line(rows, steps, config.total_steps, sps, time.time() - start)
+            if time_up and not finished:
                 break
     if bar is not None:
         bar.close()
@@ -347,6 +351,13 @@ def _tensorboard_rows(writer, rows) -> None:
             if vals:
                 writer.add_scalar(key, float(np.mean(vals)), step)
     writer.flush()
+
+
+def _log_line(rows, steps: int, total: int, sps: float, elapsed: float) -> None:
+    """One line per evaluation group when there is no progress bar (logs of GPU commands)."""
+    last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
+    print(f"step {steps}/{total}: eval return {np.mean(last):.1f} +- {np.std(last):.1f} over seeds, "
+          f"{sps:.0f} env-steps/s (all seeds), {elapsed / 60:.1f} min", flush=True)
 
 
 def _progress(total: int, initial: int):

@@ -1,0 +1,47 @@
+#!/usr/bin/env bash
+# The study's protocol for one robot (SPEC section 5, issue 5): DDPG, then FS-DDPG with the encoder bounds of
+# DDPG's best models (E11), 5 seeds x 1M steps each; the best models are exported to models/<robot>-<algo>/
+# and evaluated in Gymnasium's CPU MuJoCo (experiments/evaluate.py --gymnasium).
+#
+#   bash experiments/reproduce.sh ROBOT [MINUTES] [-- extra train.py arguments]
+#
+# Resumable: it skips finished runs and resumes paused ones (checkpoints in runs/<algo>-<robot>/), so a GPU
+# that allows 10-minute commands runs it again and again with MINUTES ~8 until it prints "protocol done"
+# (exit 0); it exits 3 when MINUTES ran out first. Everything it runs is printed.
+set -euo pipefail
+robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
+shift
+minutes=600
+if [[ $# -gt 0 && $1 != "--" ]]; then minutes=$1; shift; fi
+[[ $# -gt 0 && $1 == "--" ]] && shift
+extra=("$@")
+runs=${JSNN_RUNS:-runs}
+models=${JSNN_MODELS:-models}
+start=$(date +%s)
+left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
+say() { echo "+ $*" >&2; "$@"; }
+
+for algo in ddpg fsddpg; do
+  run=$runs/$algo-$robot
+  if [[ ! -f $run/final_eval.json ]]; then
+    budget=$(left)
+    if python3 -c "import sys; sys.exit(0 if $budget < 0.5 else 1)"; then
+      echo "time is up before $algo; run again to continue" >&2; exit 3
+    fi
+    args=(--env "$robot" --algo "$algo" --out "$run" --no-progress --max-minutes "$budget" "${extra[@]}")
+    if [[ -f $run/checkpoints/LATEST ]]; then
+      args+=(--resume)
+    elif [[ $algo == fsddpg ]]; then
+      args+=(--bounds "$runs/ddpg-$robot")
+    fi
+    rc=0
+    say python3 experiments/train.py "${args[@]}" || rc=$?
+    [[ $rc == 3 ]] && { echo "paused: run again to continue" >&2; exit 3; }
+    [[ $rc != 0 ]] && exit "$rc"
+  fi
+  if [[ ! -f $models/$robot-$algo/config.json || $run/final_eval.json -nt $models/$robot-$algo/config.json ]]; then
+    say python3 -m jsnn.models export "$run" "$models/$robot-$algo" --overwrite
+    say python3 experiments/evaluate.py "$run" --gymnasium
+  fi
+done
+echo "protocol done for $robot"
