@@ -9,8 +9,10 @@ Solver caps (``solver_iterations``, ``ls_iterations``): MuJoCo's defaults are 10
 the Newton solver stops earlier once converged. Under ``vmap`` a ``while_loop`` runs until every lane has
 converged, so low caps keep batches fast. The defaults here are ``DEFAULT_SOLVER_ITERATIONS = 4`` and
 ``DEFAULT_LS_ITERATIONS = 8``: with them the Gymnasium parity tests (tests/test_envs_parity.py) pass with
-the same errors as with MuJoCo's defaults (see the measured numbers there). Pass ``None`` to keep the
-model file's values.
+the same errors as with MuJoCo's defaults (see the measured numbers there). A robot may set its own
+default cap (``RobotSpec.default_solver_iterations``): Ant uses 16, since with 4 its multi-contact steps
+stop unconverged (one-step qvel errors up to 6e-2 relative against Gymnasium; 6 and more give the same
+result as 100 on a 30-step rollout, 16 on a 300-step one). Pass ``None`` to keep the model file's values.
 
 Actions: clipped to the actuator ``ctrlrange`` before they reach the simulator (what MuJoCo's
 ``ctrllimited`` does inside Gymnasium). The control cost uses the RAW action, as Gymnasium's
@@ -23,6 +25,7 @@ that became non-finite terminates with ``info["nonfinite_state"] = 1``.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, Dict, Optional
 
 import jax
@@ -74,9 +77,11 @@ class MjxEnv(Env):
     ``jax.vmap(env.step, in_axes=(0, 0, 0))(states, actions, batched_model)`` steps many physics variants.
     """
 
-    def __init__(self, spec: RobotSpec, solver_iterations: Optional[int] = DEFAULT_SOLVER_ITERATIONS,
+    def __init__(self, spec: RobotSpec, solver_iterations: Optional[int] = _UNSET,
                  ls_iterations: Optional[int] = DEFAULT_LS_ITERATIONS,
                  ctrl_cost_on_clipped: bool = False):
+        if solver_iterations is _UNSET:  # the robot's default cap, else the global one
+            solver_iterations = spec.default_solver_iterations or DEFAULT_SOLVER_ITERATIONS
         self.spec = spec
         self.solver_iterations = solver_iterations
         self.ls_iterations = ls_iterations
@@ -99,6 +104,8 @@ class MjxEnv(Env):
         # Observation size from the spec's function on a zero state (no MJX compile needed).
         # A Data template: its layout depends only on the model's structure, shared by all variants.
         self._data_template = mjx.make_data(self._mjx_model)
+        # entered while this robot's MJX physics is traced (None: nothing, the program is unchanged)
+        self._trace_context = spec.trace_context or contextlib.nullcontext
         self._obs_size = int(jax.eval_shape(spec.obs_fn, self._data_template).shape[-1])
 
     # ---------------------------------------------------------------- properties
@@ -173,7 +180,8 @@ class MjxEnv(Env):
             raise ValueError(f"{self.spec.name}: reset_to expects qpos shape ({self._nq},) and qvel "
                              f"shape ({self._nv},), got {qpos.shape} and {qvel.shape}")
         data = self._data_template.replace(qpos=qpos, qvel=qvel)
-        data = mjx.forward(m, data)
+        with self._trace_context():
+            data = mjx.forward(m, data)
         obs = self.spec.obs_fn(data).astype(jnp.float32)
         zero = jnp.zeros((), jnp.float32)
         x = self._x(data)
@@ -231,7 +239,8 @@ class MjxEnv(Env):
         def substep(data, _):
             return mj_step(m, data), None
 
-        data, _ = jax.lax.scan(substep, data0.replace(ctrl=ctrl), None, length=self._frame_skip)
+        with self._trace_context():
+            data, _ = jax.lax.scan(substep, data0.replace(ctrl=ctrl), None, length=self._frame_skip)
         x_after = self._x(data)
         x_velocity = (x_after - x_before) / self._dt
 
@@ -260,7 +269,7 @@ class MjxEnv(Env):
                              done=terminated.astype(jnp.float32), metrics=metrics, info=info)
 
 
-def make(name: str, *, solver_iterations: Optional[int] = DEFAULT_SOLVER_ITERATIONS,
+def make(name: str, *, solver_iterations: Optional[int] = _UNSET,
          ls_iterations: Optional[int] = DEFAULT_LS_ITERATIONS, ctrl_cost_on_clipped: bool = False,
          **options: Any) -> MjxEnv:
     """Build a robot by name: "hopper", "halfcheetah", "walker2d", "ant", "inverted_pendulum"
@@ -268,7 +277,8 @@ def make(name: str, *, solver_iterations: Optional[int] = DEFAULT_SOLVER_ITERATI
 
     Options: ``solver_iterations`` / ``ls_iterations`` (caps on MuJoCo's solver iterations set on the
     MjModel before ``mjx.put_model``; None keeps the model file's value; defaults in
-    :data:`DEFAULT_SOLVER_ITERATIONS`, :data:`DEFAULT_LS_ITERATIONS`) and ``ctrl_cost_on_clipped``.
+    :data:`DEFAULT_SOLVER_ITERATIONS` (or the robot's ``RobotSpec.default_solver_iterations``: 16 for
+    Ant), :data:`DEFAULT_LS_ITERATIONS`) and ``ctrl_cost_on_clipped``.
     """
     spec = get_spec(name)
     if options:

@@ -13,10 +13,12 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Callable, Dict, Optional, Tuple
+from typing import Callable, ContextManager, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
+
+from envs.contact import mujoco_plane_capsule_frames
 
 
 def gymnasium_asset_path(xml_file: str) -> str:
@@ -119,6 +121,13 @@ class RobotSpec:
 
     Reset noise: qpos = qpos0 + U(-s_q, s_q); qvel = U(-s_v, s_v) (``qvel_noise="uniform"``) or
     s_v * N(0, 1) (``qvel_noise="normal"``).
+
+    ``default_solver_iterations``: the robot's cap on MuJoCo's solver iterations when ``make`` is not
+    given one (None: :data:`envs.core.DEFAULT_SOLVER_ITERATIONS`).
+
+    ``trace_context``: None, or a zero-argument context manager factory entered while the robot's MJX
+    physics (``reset_to``'s forward, ``step``'s substeps) is traced; Ant uses it for CPU MuJoCo's
+    plane-capsule contact frames (:mod:`envs.contact`).
     """
 
     name: str
@@ -136,6 +145,8 @@ class RobotSpec:
     qvel_noise: str = "uniform"  # "uniform" or "normal"
     torso_body: str = "torso"
     description: str = ""
+    default_solver_iterations: Optional[int] = None
+    trace_context: Optional[Callable[[], ContextManager]] = None
 
 
 ROBOTS: Dict[str, RobotSpec] = {
@@ -165,8 +176,10 @@ ROBOTS: Dict[str, RobotSpec] = {
         obs_fn=obs_qpos2_qvel, healthy_fn=healthy_ant, x_fn=x_from_torso_xpos,
         forward_reward_weight=1.0, ctrl_cost_weight=0.5, healthy_reward=1.0,
         qpos_noise_scale=0.1, qvel_noise_scale=0.1, qvel_noise="normal",
-        description="5 x 0.01 s (RK4); obs qpos[2:] (13) + qvel (14) = 27 (no contact forces). "
-                    "NOT parity-checked: MJX contacts deviate from CPU MuJoCo at some states",
+        description="5 x 0.01 s (RK4); obs qpos[2:] (13) + qvel (14) = 27 (no contact forces); "
+                    "plane-capsule contact frames as CPU MuJoCo (envs.contact); solver cap 16 "
+                    "(4 leaves multi-contact steps unconverged: 6e-2 one-step qvel error)",
+        default_solver_iterations=16, trace_context=mujoco_plane_capsule_frames,
     ),
     "inverted_pendulum": RobotSpec(
         name="inverted_pendulum", gym_id="InvertedPendulum-v4", xml_file="inverted_pendulum.xml",

@@ -107,8 +107,7 @@ def get_env(robot, config=None):
         if config is None:
             _ENVS[key] = envs.make(robot)
         else:
-            _ENVS[key] = envs.make(robot, solver_iterations=config.solver_iterations,
-                                   ls_iterations=config.ls_iterations)
+            _ENVS[key] = envs.make(robot, **config.env_options())
     return _ENVS[key]
 
 

@@ -76,7 +76,7 @@ class TrainConfig:
     encoder_rescale: str = "per_channel"
     init_gain: float = 1.0  # multiplies the PyTorch-default initial weights of the spiking networks
     scan_unroll: int = 0  # lax.scan unroll of the T-step neuron recurrence; 0 = fully unrolled (fastest on GPU)
-    # environment
+    # environment: MuJoCo solver caps; None = the environment's default caps (envs.core: 4 / 8, Gymnasium parity)
     solver_iterations: int | None = None
     ls_iterations: int | None = None
 
@@ -91,6 +91,12 @@ class TrainConfig:
     def replay_capacity(self) -> int:
         """Rows actually allocated: a buffer larger than the run's total steps never fills, so it is capped."""
         return min(self.buffer_size, self.total_steps)
+
+    def env_options(self) -> dict[str, int]:
+        """Keyword arguments of `envs.make` for this config: only the solver caps it sets (the rest keep the
+        environment's defaults)."""
+        caps = {"solver_iterations": self.solver_iterations, "ls_iterations": self.ls_iterations}
+        return {k: v for k, v in caps.items() if v is not None}
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)

@@ -120,8 +120,7 @@ class TrainedModels:
         """The MJX environment this model was trained on (same solver caps as the run)."""
         import envs
 
-        return envs.make(self.config.env, solver_iterations=self.config.solver_iterations,
-                         ls_iterations=self.config.ls_iterations)
+        return envs.make(self.config.env, **self.config.env_options())
 
 
 def model_name(config: TrainConfig) -> str:
@@ -181,7 +180,7 @@ def seed_dirs(path: pathlib.Path) -> list[tuple[int, pathlib.Path]]:
 def _obs_action_sizes(config: TrainConfig) -> tuple[int, int]:
     import envs
 
-    env = envs.make(config.env, solver_iterations=config.solver_iterations, ls_iterations=config.ls_iterations)
+    env = envs.make(config.env, **config.env_options())
     return env.observation_size, env.action_size
 
 

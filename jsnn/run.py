@@ -67,7 +67,7 @@ def save_bounds(path: pathlib.Path, **arrays) -> None:
 def make_env(config: TrainConfig, num_envs: int | None = None):
     import envs
 
-    env = envs.make(config.env, solver_iterations=config.solver_iterations, ls_iterations=config.ls_iterations)
+    env = envs.make(config.env, **config.env_options())
     batched = envs.BatchedEnv(env, num_envs=num_envs or config.envs_per_seed, episode_length=config.episode_length)
     return env, batched
 
