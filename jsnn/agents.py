@@ -87,6 +87,10 @@ class Agent:
                                      mutable=["diagnostics"])
         return q, {f"critic/{k}": v for k, v in diagnostics_summary(state).items()}
 
+    def action_of(self, rep: Array) -> Array:
+        """The executed action [B, n_act] of a representation from `act` (E13 for FS-DDPG's content)."""
+        return action_from_content(self._critic_action(rep)) if self.spiking else rep
+
     def _critic_action(self, rep: Array) -> Array:
         return jnp.moveaxis(rep, 1, 0) if self.spiking else rep  # content [B, T, a] -> time-major [T, B, a]
 

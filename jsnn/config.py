@@ -18,6 +18,9 @@ import yaml
 
 ALGOS = ("fsddpg", "ddpg")
 NOISE_KINDS = ("ou", "gaussian")
+# jax.default_matmul_precision values: "default" is XLA's (TF32 tensor cores for float32 on Ampere/Hopper GPUs);
+# "float32" is full float32, what PyTorch (the study's stack) uses for matmuls by default.
+MATMUL_PRECISIONS = ("default", "tensorfloat32", "float32", "bfloat16")
 CONFIG_DIR = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "configs"
 
 
@@ -76,6 +79,9 @@ class TrainConfig:
     encoder_rescale: str = "per_channel"
     init_gain: float = 1.0  # multiplies the PyTorch-default initial weights of the spiking networks
     scan_unroll: int = 0  # lax.scan unroll of the T-step neuron recurrence; 0 = fully unrolled (fastest on GPU)
+    # float32 matmul precision of the learner and evaluator (MATMUL_PRECISIONS; no effect on CPUs): "default" lets
+    # a GPU use TF32; "float32" matches PyTorch's default numerics
+    matmul_precision: str = "default"
     # environment: MuJoCo solver caps; None = the environment's default caps (envs.core: 4 / 8, Gymnasium parity)
     solver_iterations: int | None = None
     ls_iterations: int | None = None
@@ -174,6 +180,7 @@ def validate(cfg: TrainConfig) -> None:
 
     need(cfg.algo in ALGOS, "algo", f"must be one of {ALGOS}")
     need(cfg.noise in NOISE_KINDS, "noise", f"must be one of {NOISE_KINDS}")
+    need(cfg.matmul_precision in MATMUL_PRECISIONS, "matmul_precision", f"must be one of {MATMUL_PRECISIONS}")
     for name in ("seeds", "total_steps", "batch_size", "buffer_size", "eval_every", "eval_episodes",
                  "final_eval_episodes", "eval_group", "episode_length", "envs_per_seed", "t_sim"):
         need(getattr(cfg, name) >= 1, name, "must be >= 1")

@@ -12,6 +12,7 @@ from jsnn.agents import Agent
 from jsnn.replay import Transition
 
 Params = Any
+SATURATED = 0.99  # |action| above which tanh'(x) < 0.02: the actor's gradient through it has all but vanished
 
 
 def td_target(agent: Agent, target_actor: Params, target_critic: Params, batch: Transition, gamma: float) -> jax.Array:
@@ -28,9 +29,11 @@ def critic_loss(critic_params: Params, agent: Agent, batch: Transition, target: 
 
 
 def actor_loss(actor_params: Params, agent: Agent, critic_params: Params, obs: jax.Array):
-    """E17: -mean Q(s, mu(s)). Returns (loss, the actor's diagnostics)."""
+    """E17: -mean Q(s, mu(s)). Returns (loss, the actor's diagnostics and `actor/saturation`: the fraction of
+    action components with |a| > 0.99, where tanh's gradient has all but vanished)."""
     rep, diag = agent.act_with_diagnostics(actor_params, obs)
-    return -jnp.mean(agent.q(critic_params, obs, rep)), diag
+    saturation = jnp.mean(jnp.abs(jax.lax.stop_gradient(agent.action_of(rep))) > SATURATED)
+    return -jnp.mean(agent.q(critic_params, obs, rep)), {**diag, "actor/saturation": saturation}
 
 
 def polyak(params: Params, target: Params, tau: float) -> Params:

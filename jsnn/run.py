@@ -28,7 +28,7 @@ from jsnn.agents import make_agent
 from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
-from jsnn.train import make_train
+from jsnn.train import make_train, with_matmul_precision
 
 BOUNDS_FILE = "bounds.npz"
 
@@ -147,7 +147,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
     trainer = make_train(config, batched, agent, mesh)
-    evaluate = sharding.data_parallel(make_evaluator(env, agent, config.episode_length), mesh)
+    evaluate = sharding.data_parallel(
+        with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
     host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
     ckpt = CheckpointDir(out)
     root_key = jax.random.PRNGKey(config.seed)

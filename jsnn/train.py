@@ -176,13 +176,27 @@ class Trainer:
     @functools.cached_property
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
         """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
-        fn = lambda state, n: jax.vmap(lambda s: self.chunk(s, n))(state)
+        fn = with_matmul_precision(lambda state, n: jax.vmap(lambda s: self.chunk(s, n))(state),
+                                   self.config.matmul_precision)
         if self.mesh is not None:  # every device runs the vmapped chunk on its block of seeds
             from jsnn.sharding import AXIS, shard_jit
 
             return shard_jit(fn, self.mesh, in_specs=(P(AXIS),), out_specs=(P(AXIS), P(AXIS)),
                              static_argnums=(1,), donate_argnums=(0,))
         return jax.jit(fn, static_argnums=(1,), donate_argnums=(0,))
+
+
+def with_matmul_precision(fn: Callable, precision: str) -> Callable:
+    """`fn` traced under jax.default_matmul_precision(precision) (config.matmul_precision; "default" = XLA's)."""
+    if precision == "default":
+        return fn
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        with jax.default_matmul_precision(precision):
+            return fn(*args, **kwargs)
+
+    return wrapped
 
 
 def make_noise_params(config: TrainConfig) -> NoiseParams:

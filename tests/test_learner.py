@@ -186,10 +186,27 @@ def test_presets_hold_spec_table():
     (["noise=pink"], "noise"),
     (["envs_per_seed=3"], "eval_every"),
     (["surrogate=sigmoid"], "surrogate"),
+    (["matmul_precision=fp8"], "matmul_precision"),
 ])
 def test_bad_config_names_the_field(override, field):
     with pytest.raises(ConfigError, match=field):
         config_lib.load("fsddpg", "hopper", overrides=override)
+
+
+def test_matmul_precision_reaches_the_traced_dots():
+    """config.matmul_precision is applied where the learner is traced: every dot_general of a wrapped function
+    carries the requested precision, and "default" leaves the function untouched."""
+    from jsnn.train import with_matmul_precision
+
+    f = lambda x, w: jnp.tanh(x @ w) @ w.T
+    x, w = jnp.ones((4, 8)), jnp.ones((8, 8))
+    assert with_matmul_precision(f, "default") is f
+    dots = [e for e in jax.make_jaxpr(with_matmul_precision(f, "float32"))(x, w).eqns if e.primitive.name == "dot_general"]
+    assert len(dots) == 2
+    assert all(str(e.params["precision"]) == "(Precision.HIGHEST, Precision.HIGHEST)" for e in dots), \
+        [e.params["precision"] for e in dots]
+    plain = [e for e in jax.make_jaxpr(f)(x, w).eqns if e.primitive.name == "dot_general"]
+    assert all(e.params["precision"] is None for e in plain)
 
 
 def test_config_file_and_overrides(tmp_path):
@@ -218,3 +235,19 @@ def test_checkpoint_round_trip_and_shape_mismatch(tmp_path):
         restore_pytree(tmp_path / "ck", wrong)
     with pytest.raises(CheckpointError, match="not found"):
         restore_pytree(tmp_path / "missing", tree)
+
+
+def test_actor_saturation_metric():
+    """actor/saturation (losses.actor_loss) is the fraction of action components beyond |a| > 0.99: ~0 at init,
+    1 once the actor's output layer is scaled up so far that tanh saturates everywhere."""
+    from jsnn import losses
+
+    cfg = config_lib.load("ddpg", "hopper", overrides=["actor_hidden=[16,16]", "critic_hidden=[16,16]"])
+    agent = make_agent(cfg, 3)
+    actor, critic = agent.init(jax.random.PRNGKey(0), 11)
+    obs = jax.random.normal(jax.random.PRNGKey(1), (64, 11))
+    _, aux = losses.actor_loss(actor, agent, critic, obs)
+    assert float(aux["actor/saturation"]) < 0.05
+    big = jax.tree.map(lambda x: x * 100.0, actor)
+    _, aux = losses.actor_loss(big, agent, critic, obs)
+    assert float(aux["actor/saturation"]) > 0.95
