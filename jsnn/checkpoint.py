@@ -46,13 +46,21 @@ def _flat_leaves(tree: Any) -> dict[str, np.ndarray]:
 
 
 def save_pytree(path: pathlib.Path, tree: Any) -> None:
-    """Save a pytree of arrays with orbax (blocking)."""
+    """Save a pytree of arrays with orbax (blocking), replacing `path` atomically: the new files are written beside
+    it and renamed into place, so a run killed mid-save keeps the previous version."""
     path = pathlib.Path(path).absolute()
-    if path.exists():
-        shutil.rmtree(path)
+    tmp, old = path.with_name(path.name + ".saving"), path.with_name(path.name + ".old")
+    for stale in (tmp, old):
+        if stale.exists():
+            shutil.rmtree(stale)
     ckptr = ocp.StandardCheckpointer()
-    ckptr.save(path, _flat_leaves(tree))
+    ckptr.save(tmp, _flat_leaves(tree))
     ckptr.wait_until_finished()
+    if path.exists():
+        path.rename(old)
+    tmp.rename(path)
+    if old.exists():
+        shutil.rmtree(old)
 
 
 def restore_pytree(path: pathlib.Path, like: Any) -> Any:

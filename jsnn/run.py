@@ -193,6 +193,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
             ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
+            _write_best_models(out, best_actor, config.seeds)
             _write_metrics(out, host["rows"])
             _plot_learning_curve(out, host["rows"], config)
             if writer is not None:
@@ -277,6 +278,13 @@ def _set_row(stacked: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
     return out
 
 
+def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
+    """best/seed_<k>/: each seed's best actor so far (small files; rewritten at every checkpoint, so a run
+    stopped early, or a machine lost with its checkpoints, still leaves its best models beside the metrics)."""
+    for s in range(seeds):
+        save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
+
+
 def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz, best models."""
     e = config.eval_episodes
@@ -301,8 +309,7 @@ def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathli
         save_bounds(out / BOUNDS_FILE, **stats)
     else:
         save_bounds(out / "observed_bounds.npz", **stats)
-    for s in range(config.seeds):
-        save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
+    _write_best_models(out, best_actor, config.seeds)
     print(f"final evaluation ({config.algo}, {config.env}): {final['mean']:.1f} +- {final['std']:.1f} over "
           f"{returns.size} episodes of {config.seeds} best models")
     return final

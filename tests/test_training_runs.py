@@ -88,6 +88,9 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
     full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False)
     part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
     assert not part.finished and part.steps == cfg.eval_every
+    # a paused run already leaves each seed's best model beside its metrics (written with every checkpoint)
+    assert all((tmp_path / "part" / "best" / f"seed_{s}").is_dir() for s in range(cfg.seeds))
+    assert not list((tmp_path / "part" / "best").glob("*.saving"))
     with pytest.raises(RunDirError, match="--resume"):
         train_run(cfg, tmp_path / "part", progress=False, tensorboard=False)
     resumed = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, resume=True)
