@@ -7,7 +7,9 @@
 #
 # Resumable: it skips finished runs and resumes paused ones (checkpoints in runs/<algo>-<robot>/), so a GPU
 # that allows 10-minute commands runs it again and again with MINUTES ~8 until it prints "protocol done"
-# (exit 0); it exits 3 when MINUTES ran out first. Everything it runs is printed.
+# (exit 0); it exits 3 when MINUTES ran out first. A run is started only with at least 3 minutes left (resumed:
+# 1.5; JSNN_MIN_START_MINUTES / JSNN_MIN_RESUME_MINUTES), since its first chunk, compilation included, cannot
+# be cut short. Everything it runs is printed.
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
@@ -25,8 +27,11 @@ for algo in ddpg fsddpg; do
   run=$runs/$algo-$robot
   if [[ ! -f $run/final_eval.json ]]; then
     budget=$(left)
-    if python3 -c "import sys; sys.exit(0 if $budget < 0.5 else 1)"; then
-      echo "time is up before $algo; run again to continue" >&2; exit 3
+    # a run's first chunk (compilation included) cannot be cut short: start a run only with time for it
+    need=${JSNN_MIN_START_MINUTES:-3}
+    [[ -f $run/checkpoints/LATEST ]] && need=${JSNN_MIN_RESUME_MINUTES:-1.5}
+    if python3 -c "import sys; sys.exit(0 if $budget < $need else 1)"; then
+      echo "time is up before $algo ($budget min left, $need needed); run again to continue" >&2; exit 3
     fi
     args=(--env "$robot" --algo "$algo" --out "$run" --no-progress --max-minutes "$budget" "${extra[@]}")
     if [[ -f $run/checkpoints/LATEST ]]; then
