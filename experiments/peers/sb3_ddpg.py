@@ -54,17 +54,12 @@ class _Clock(BaseCallback):
         self.stamps["end"] = time.perf_counter()
 
 
-def measure(env_id: str = "Hopper-v4", steps: int = 3000, learning_starts: int = HOPPER_DDPG["learning_starts"],
-            buffer_size: int = HOPPER_DDPG["buffer_size"], device: str = "auto", seed: int = 0) -> dict[str, Any]:
-    """Env-steps/s of SB3 DDPG: `steps` steps after `learning_starts` (each with one update), and before it."""
-    import gymnasium as gym
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # Gymnasium's v4 deprecation notice
-        env = gym.make(env_id)
+def make_model(env, buffer_size: int = HOPPER_DDPG["buffer_size"],
+               learning_starts: int = HOPPER_DDPG["learning_starts"], device: str = "auto", seed: int = 0) -> DDPG:
+    """SB3 DDPG with the study's Hopper hyperparameters (HOPPER_DDPG, SPEC sections 3-4) on a Gymnasium env."""
     n_act = env.action_space.shape[0]
     hp = HOPPER_DDPG
-    model = DDPG(
+    return DDPG(
         "MlpPolicy", env, learning_rate=hp["learning_rate"], buffer_size=buffer_size,
         learning_starts=learning_starts, batch_size=hp["batch_size"], tau=hp["tau"], gamma=hp["gamma"],
         train_freq=1, gradient_steps=1,
@@ -73,6 +68,17 @@ def measure(env_id: str = "Hopper-v4", steps: int = 3000, learning_starts: int =
                            optimizer_kwargs=dict(alpha=0.99, eps=1e-8)),
         device=device, seed=seed, verbose=0,
     )
+
+
+def measure(env_id: str = "Hopper-v4", steps: int = 3000, learning_starts: int = HOPPER_DDPG["learning_starts"],
+            buffer_size: int = HOPPER_DDPG["buffer_size"], device: str = "auto", seed: int = 0) -> dict[str, Any]:
+    """Env-steps/s of SB3 DDPG: `steps` steps after `learning_starts` (each with one update), and before it."""
+    import gymnasium as gym
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Gymnasium's v4 deprecation notice
+        env = gym.make(env_id)
+    model = make_model(env, buffer_size, learning_starts, device, seed)
     clock = _Clock(learning_starts)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
