@@ -173,12 +173,14 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     pending: list[tuple[int, Any, dict[str, np.ndarray], float]] = []  # (step, actor params, chunk metrics, sps)
     steps = host["steps"]
     finished = steps >= config.total_steps
+    split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
         state, metrics = trainer.chunk_seeds(state, config.eval_every // config.envs_per_seed)
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         sps = (end - steps) * config.seeds / max(time.time() - t0, 1e-9)
+        split["chunks"] += time.time() - t0
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
         if bar is not None:
             bar.update(end - steps)
@@ -187,7 +189,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         finished = steps >= config.total_steps
         time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes
         if pending and (len(pending) >= config.eval_group or finished or time_up):
+            t0 = time.time()
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
+            split["evaluation"] += time.time() - t0
+            t0 = time.time()
             host["rows"].extend(rows)
             pending = []
             host["steps"] = steps
@@ -198,11 +203,12 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             _plot_learning_curve(out, host["rows"], config)
             if writer is not None:
                 _tensorboard_rows(writer, rows)
+            split["checkpoints+logs"] += time.time() - t0
             if bar is not None:
                 last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
                 bar.set_postfix(eval_return=f"{np.mean(last):.0f}", sps=f"{sps:.0f}")
             else:
-                _log_line(rows, steps, config.total_steps, sps, time.time() - start)
+                _log_line(rows, steps, config.total_steps, sps, time.time() - start, split)
             if time_up and not finished:
                 break
     if bar is not None:
@@ -361,11 +367,13 @@ def _tensorboard_rows(writer, rows) -> None:
     writer.flush()
 
 
-def _log_line(rows, steps: int, total: int, sps: float, elapsed: float) -> None:
-    """One line per evaluation group when there is no progress bar (logs of GPU commands)."""
+def _log_line(rows, steps: int, total: int, sps: float, elapsed: float, split: dict[str, float]) -> None:
+    """One line per evaluation group when there is no progress bar (logs of GPU commands), with where this
+    process's time went (chunks include the first chunk's compilation)."""
     last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
+    where = ", ".join(f"{k} {v:.0f} s" for k, v in split.items())
     print(f"step {steps}/{total}: eval return {np.mean(last):.1f} +- {np.std(last):.1f} over seeds, "
-          f"{sps:.0f} env-steps/s (all seeds), {elapsed / 60:.1f} min", flush=True)
+          f"{sps:.0f} env-steps/s (all seeds), {elapsed / 60:.1f} min ({where})", flush=True)
 
 
 def _progress(total: int, initial: int):
