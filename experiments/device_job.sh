@@ -6,7 +6,8 @@
 # Installs the carried wheels (.whl/, from ../shared/device/wheels.sh) once per machine, sets the persistent XLA
 # compilation cache (runs/xla-cache: a resumed command on the same warm machine skips compilation), runs the
 # command with its output in $OUT/log.txt, then packs runs/ without checkpoints and cache (metrics, curves, best
-# models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's.
+# models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
+# (124: stopped by the time limit).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 if [[ ! -d /tmp/site/mujoco ]]; then
@@ -18,7 +19,9 @@ export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in a
 out=${OUT:-/tmp/device-out}
 mkdir -p runs "$out"
 nvidia-smi --query-gpu=name,memory.used --format=csv,noheader 2>/dev/null | tee -a "$out/log.txt"
-"$@" 2>&1 | tee -a "$out/log.txt"
+# the command is stopped after JSNN_JOB_SECONDS (default 560: the tool's 600-s limit minus packing), so the
+# artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one
+timeout "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
 echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1)" | tee -a "$out/log.txt"
