@@ -169,11 +169,9 @@ def make_update_bench(cfg, replay_rows: int, obs_size: int = OBS, n_act: int = A
 
 
 def _precision_ctx(precision: str | None):
-    import jax
+    from jsnn.train import matmul_precision
 
-    if precision in (None, "default"):
-        return contextlib.nullcontext()
-    return jax.default_matmul_precision(precision)
+    return matmul_precision(precision)
 
 
 _INIT_CACHE: dict[Any, Any] = {}

@@ -173,7 +173,8 @@ def seed_dirs(path: pathlib.Path) -> list[tuple[int, pathlib.Path]]:
         if best.is_dir() else []
     if not found:
         raise ModelLoadError(f"{path} has no best models ({best}/seed_<k>/ missing): train first or pass a run "
-                             f"directory that has reached its first checkpoint (python experiments/train.py writes best/ with every checkpoint)")
+                             f"directory that has reached its first checkpoint (python experiments/train.py "
+                             f"writes best/ with every checkpoint)")
     return found
 
 

@@ -179,8 +179,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         t0 = time.time()
         state, metrics = trainer.chunk_seeds(state, config.eval_every // config.envs_per_seed)
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
-        sps = (end - steps) * config.seeds / max(time.time() - t0, 1e-9)
-        split["chunks"] += time.time() - t0
+        chunk_seconds = time.time() - t0
+        sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
+        split["chunks"] += chunk_seconds
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
         if bar is not None:
             bar.update(end - steps)
@@ -292,7 +293,8 @@ def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
 
 
 def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
-    """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz, best models."""
+    """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz (the best models
+    themselves are already in best/, written with the run's last checkpoint)."""
     e = config.eval_episodes
     slots = -(-config.final_eval_episodes // e)
     final_root = jax.random.fold_in(eval_root, 2**31 - 1)
@@ -315,7 +317,6 @@ def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathli
         save_bounds(out / BOUNDS_FILE, **stats)
     else:
         save_bounds(out / "observed_bounds.npz", **stats)
-    _write_best_models(out, best_actor, config.seeds)
     print(f"final evaluation ({config.algo}, {config.env}): {final['mean']:.1f} +- {final['std']:.1f} over "
           f"{returns.size} episodes of {config.seeds} best models")
     return final

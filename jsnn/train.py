@@ -9,6 +9,7 @@ update per environment step and its batch size.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 from typing import Any, Callable
@@ -186,14 +187,22 @@ class Trainer:
         return jax.jit(fn, static_argnums=(1,), donate_argnums=(0,))
 
 
-def with_matmul_precision(fn: Callable, precision: str) -> Callable:
-    """`fn` traced under jax.default_matmul_precision(precision) (config.matmul_precision; "default" = XLA's)."""
-    if precision == "default":
+def matmul_precision(precision: str | None):
+    """A context under which float32 matmuls are traced at `precision` (config.MATMUL_PRECISIONS); "default" or
+    None leaves XLA's choice (TF32 on recent GPUs)."""
+    if precision in (None, "default"):
+        return contextlib.nullcontext()
+    return jax.default_matmul_precision(precision)
+
+
+def with_matmul_precision(fn: Callable, precision: str | None) -> Callable:
+    """`fn` traced under `matmul_precision(precision)` (config.matmul_precision); `fn` itself for "default"."""
+    if precision in (None, "default"):
         return fn
 
     @functools.wraps(fn)
     def wrapped(*args, **kwargs):
-        with jax.default_matmul_precision(precision):
+        with matmul_precision(precision):
             return fn(*args, **kwargs)
 
     return wrapped
