@@ -32,6 +32,9 @@ def parse_args(argv=None):
     p.add_argument("--quick", action="store_true",
                    help="laptop mode: 2 seeds, 20k steps, evaluation every 5k steps, 3 episodes")
     p.add_argument("--max-minutes", type=float, help="stop cleanly after this long (resume with --resume)")
+    p.add_argument("--checkpoint-minutes", type=float, default=5.0,
+                   help="checkpoint the full training state (replay included) at most this often, plus at a"
+                        " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p.parse_args(argv)
 
@@ -85,7 +88,8 @@ def main(argv=None) -> int:
           f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step -> {out}")
     try:
         result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
-                           max_minutes=args.max_minutes, progress=not args.no_progress)
+                           max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,
+                           progress=not args.no_progress)
     except (RunDirError, TrainingDiverged, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

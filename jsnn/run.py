@@ -114,12 +114,18 @@ class RunResult:
 
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
               resume: bool = False, force: bool = False, max_minutes: float | None = None,
-              progress: bool = True, tensorboard: bool = True, shard: bool = True) -> RunResult:
+              checkpoint_minutes: float | None = 5.0, progress: bool = True, tensorboard: bool = True,
+              shard: bool = True) -> RunResult:
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
     Stops cleanly once `max_minutes` have passed (checked after every chunk: the snapshots not yet evaluated are
     evaluated, then a checkpoint is written); `resume=True` continues from the last
     checkpoint and gives the same numbers as an uninterrupted run.
+
+    Metrics, curves and each seed's best model are written after every evaluation group; the full training state
+    (with the replay buffer, the expensive part) is checkpointed when `checkpoint_minutes` have passed since the
+    last one, after the first group, at a `max_minutes` stop and at the end (None or 0: after every group). A killed run thus repeats at
+    most `checkpoint_minutes` of work, with the same numbers.
 
     With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
     (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
@@ -174,6 +180,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     steps = host["steps"]
     finished = steps >= config.total_steps
     split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
+    last_checkpoint = None  # the first group always checkpoints: a killed run never repeats its compile
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
@@ -198,7 +205,11 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             pending = []
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
-            ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
+            due = (not checkpoint_minutes or last_checkpoint is None
+                   or (time.time() - last_checkpoint) / 60.0 >= checkpoint_minutes)
+            if finished or time_up or due:
+                ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
+                last_checkpoint = time.time()
             _write_best_models(out, best_actor, config.seeds)
             _write_metrics(out, host["rows"])
             _plot_learning_curve(out, host["rows"], config)
@@ -286,15 +297,15 @@ def _set_row(stacked: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
 
 
 def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
-    """best/seed_<k>/: each seed's best actor so far (small files; rewritten at every checkpoint, so a run
-    stopped early, or a machine lost with its checkpoints, still leaves its best models beside the metrics)."""
+    """best/seed_<k>/: each seed's best actor so far (small files; rewritten after every evaluation group, so a
+    run stopped early, or a machine lost with its checkpoints, still leaves its best models beside the metrics)."""
     for s in range(seeds):
         save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
 
 
 def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz (the best models
-    themselves are already in best/, written with the run's last checkpoint)."""
+    themselves are already in best/, written with the run's last evaluation group)."""
     e = config.eval_episodes
     slots = -(-config.final_eval_episodes // e)
     final_root = jax.random.fold_in(eval_root, 2**31 - 1)

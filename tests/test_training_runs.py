@@ -85,10 +85,13 @@ def _pendulum_config(**kw):
 
 def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
     cfg = _pendulum_config()
-    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False)
+    # the full run checkpoints only after its first group and at the end (checkpoint_minutes not reached)
+    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False, checkpoint_minutes=1e6)
+    steps_saved = sorted(d.name for d in (tmp_path / "full" / "checkpoints").glob("step_*"))
+    assert steps_saved == ["step_000001000", "step_000003000"]
     part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
     assert not part.finished and part.steps == cfg.eval_every
-    # a paused run already leaves each seed's best model beside its metrics (written with every checkpoint)
+    # a paused run already leaves each seed's best model beside its metrics (written after every group)
     assert all((tmp_path / "part" / "best" / f"seed_{s}").is_dir() for s in range(cfg.seeds))
     assert not list((tmp_path / "part" / "best").glob("*.saving"))
     with pytest.raises(RunDirError, match="--resume"):
