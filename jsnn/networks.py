@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
+from typing import Callable, Sequence
 
 import flax.linen as nn
 import jax
@@ -33,24 +33,49 @@ def torch_uniform(fan_in: int, gain: float = 1.0):
     return init
 
 
+class _Dense(nn.Module):
+    """nn.Dense's parameters (`kernel` [fan_in, features], `bias`) applied to inputs given as parts that are
+    concatenated on the last axis: each part meets its own rows of the kernel, so no concatenated copy is built,
+    and autodiff computes no input gradient for a part that needs none (the spiking critic's state spikes in the
+    actor's gradient, E17, where a concatenation would cost a [T B, 512 + n_act] x [512 + n_act, 512] product)."""
+
+    features: int
+    kernel_init: Callable
+    bias_init: Callable
+
+    @nn.compact
+    def __call__(self, parts: tuple[Array, ...]) -> Array:
+        widths = [x.shape[-1] for x in parts]
+        kernel = self.param("kernel", self.kernel_init, (sum(widths), self.features))
+        bias = self.param("bias", self.bias_init, (self.features,))
+        out, start = None, 0
+        for x, w in zip(parts, widths):
+            y = x @ kernel[start:start + w]
+            out, start = (y if out is None else out + y), start + w
+        return out + bias
+
+
 class TorchDense(nn.Module):
     """A Dense layer initialised like PyTorch's nn.Linear (weights and biases uniform +-1/sqrt(fan_in)).
 
-    `weight_gain` scales the initial weights (not the biases); 1 is PyTorch's default.
+    `weight_gain` scales the initial weights (not the biases); 1 is PyTorch's default. The input is an array or
+    a tuple of arrays that act as their concatenation on the last axis (fan_in = the summed width).
     """
 
     features: int
     weight_gain: float = 1.0
 
     @nn.compact
-    def __call__(self, x: Array) -> Array:
-        fan_in = x.shape[-1]
-        return nn.Dense(self.features, kernel_init=torch_uniform(fan_in, self.weight_gain),
-                        bias_init=torch_uniform(fan_in))(x)
+    def __call__(self, x: Array | tuple[Array, ...]) -> Array:
+        parts = tuple(x) if isinstance(x, (tuple, list)) else (x,)
+        fan_in = sum(p.shape[-1] for p in parts)
+        return _Dense(self.features, kernel_init=torch_uniform(fan_in, self.weight_gain),
+                      bias_init=torch_uniform(fan_in), name="Dense_0")(parts)
 
 
 class LIFLayer(nn.Module):
-    """Dense then LIF over the leading T axis: [T, ..., n_in] -> spikes [T, ..., features]."""
+    """Dense then LIF over the leading T axis: [T, ..., n_in] (or a tuple of such parts, joined on the last
+    axis) -> spikes [T, ..., features]."""
 
     features: int
     lif: LIFParameters = LIFParameters()
@@ -58,8 +83,8 @@ class LIFLayer(nn.Module):
     weight_gain: float = 1.0
 
     @nn.compact
-    def __call__(self, x: Array) -> Array:
-        current = TorchDense(self.features, self.weight_gain)(x)  # one matmul for all T steps
+    def __call__(self, x: Array | tuple[Array, ...]) -> Array:
+        current = TorchDense(self.features, self.weight_gain)(x)  # one matmul (per input part) for all T steps
         spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll)
         self.sow("diagnostics", "rate", jnp.mean(spikes))
         self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
@@ -147,7 +172,7 @@ class SpikingCritic(nn.Module):
         g = self.weight_gain
         s = LIFLayer(self.state_hidden, self.lif, self.unroll, g, name="state_branch")(spikes)
         a = LIFLayer(content.shape[-1], self.lif, self.unroll, g, name="action_branch")(content)
-        x = jnp.concatenate([s, a], axis=-1)
+        x = (s, a)  # joined without a concatenated copy (see _Dense)
         for features in self.hidden:
             x = LIFLayer(features, self.lif, self.unroll, g)(x)
         voltages = LILayer(1, self.li, self.unroll, g)(x)

@@ -6,6 +6,7 @@ the same numbers (tests/test_neurons.py checks that equality).
 
 import math
 
+import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -293,3 +294,27 @@ def test_gradient_of_encoded_observation_is_finite(nets):
         nets["obs"][:8]
     )
     assert np.all(np.isfinite(np.asarray(g)))
+
+
+def test_dense_over_parts_equals_dense_over_their_concatenation():
+    """The spiking critic joins its state and action branches without a concatenated copy (networks._Dense): same
+    parameters (one [n_s + n_a, out] kernel, fan_in n_s + n_a), same output and same gradients as nn.Dense on the
+    concatenation."""
+    from jsnn.networks import TorchDense
+
+    rng = np.random.default_rng(0)
+    s = jnp.asarray(rng.uniform(size=(4, 5, 7)) > 0.5, jnp.float32)
+    a = jnp.asarray(rng.normal(size=(4, 5, 3)), jnp.float32)
+    layer = TorchDense(6)
+    params = layer.init(jax.random.PRNGKey(0), (s, a))
+    kernel = params["params"]["Dense_0"]["kernel"]
+    assert kernel.shape == (10, 6)
+    assert float(jnp.max(jnp.abs(kernel))) <= 1 / math.sqrt(10)
+    ref = nn.Dense(6)
+    ref_params = {"params": params["params"]["Dense_0"]}
+    joined = jnp.concatenate([s, a], axis=-1)
+    np.testing.assert_allclose(layer.apply(params, (s, a)), ref.apply(ref_params, joined), rtol=1e-6, atol=1e-6)
+    g = jax.grad(lambda p, x: jnp.sum(jnp.sin(layer.apply(p, x))), argnums=(0, 1))(params, (s, a))
+    g_ref = jax.grad(lambda p, x: jnp.sum(jnp.sin(ref.apply(p, x))), argnums=(0, 1))(ref_params, joined)
+    np.testing.assert_allclose(g[0]["params"]["Dense_0"]["kernel"], g_ref[0]["params"]["kernel"], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(jnp.concatenate(g[1], axis=-1), g_ref[1], rtol=1e-5, atol=1e-6)
