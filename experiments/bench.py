@@ -74,11 +74,12 @@ def fsddpg_update_flops(obs_size: int, n_act: int, batch: int, t_sim: int, actor
                 Ac are data): sum(S) + sum(Ac) + 2 sum(R)
       actor   : critic input grads down to the action content (R, then Ac; S carries none) + actor weight
                 grads + actor input grads above its first layer (its input is spikes): sum(R) + sum(Ac) +
-                sum(A) + sum(A[1:])
+                sum(A) + sum(A[1:]), where the join layer R[0] counts only its n_act action rows (jsnn's critic
+                joins the branches without a concatenation, jsnn.networks._Dense)
       total   = 2 M (forward + critic + actor)
-    The concat layer's input gradient in the actor update is counted in full ((cs + n_act) x c1, as JAX's
-    autodiff emits it); `minimal` counts only its n_act action columns. The elementwise work (encoder, LIF
-    recurrences, surrogate, RMSProp) is not counted: it is memory-bound, not matmul work.
+    `concatenated` is the count with the join layer's input gradient in full ((cs + n_act) x c1), as autodiff
+    emits it for a concatenated input (the Norse peer, and jsnn before session 3). The elementwise work
+    (encoder, LIF recurrences, surrogate, RMSProp) is not counted: it is memory-bound, not matmul work.
     """
     m = batch * t_sim
     actor = [(2 * obs_size, actor_hidden[0]), *zip(actor_hidden[:-1], actor_hidden[1:]), (actor_hidden[-1], n_act)]
@@ -90,9 +91,10 @@ def fsddpg_update_flops(obs_size: int, n_act: int, batch: int, t_sim: int, actor
     forward = 2 * _layers_sum(actor) + 3 * critic
     critic_bwd = critic + _layers_sum(rest)
     actor_bwd = _layers_sum(rest) + _layers_sum(ac) + _layers_sum(actor) + _layers_sum(actor[1:])
-    concat_saving = rest[0][0] * rest[0][1] - n_act * rest[0][1]
+    concat_extra = rest[0][0] * rest[0][1] - n_act * rest[0][1]
+    actor_bwd -= concat_extra
     total = 2 * m * (forward + critic_bwd + actor_bwd)
-    return {"total": float(total), "minimal": float(total - 2 * m * concat_saving), "forward": float(2 * m * forward),
+    return {"total": float(total), "concatenated": float(total + 2 * m * concat_extra), "forward": float(2 * m * forward),
             "critic_backward": float(2 * m * critic_bwd), "actor_backward": float(2 * m * actor_bwd)}
 
 
@@ -555,8 +557,8 @@ def main(argv=None):
     rep()
     rep(f"FLOPs of one FS-DDPG update, one seed (`fsddpg_update_flops`): {flops['total'] / 1e9:.3f} GFLOP "
         f"(forward {flops['forward'] / 1e9:.3f}, critic backward {flops['critic_backward'] / 1e9:.3f}, actor "
-        f"backward {flops['actor_backward'] / 1e9:.3f}; {flops['minimal'] / 1e9:.3f} without the unneeded "
-        f"state-branch columns of the concat layer's input gradient); XLA cost analysis of the update: "
+        f"backward {flops['actor_backward'] / 1e9:.3f}; {flops['concatenated'] / 1e9:.3f} with a concatenated "
+        f"join layer, whose input gradient includes the unneeded state-branch rows); XLA cost analysis of the update: "
         f"{_fmt(None if xla is None else xla / 1e9)} GFLOP (all ops, HLO before optimisation; ratio to the count "
         f"{_fmt(_ratio(xla, flops['total']), '.3f')}); matmuls of the lowered program "
         f"{_fmt(None if xla_cost is None else xla_cost['dots'] / 1e9)} GFLOP.")

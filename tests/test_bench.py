@@ -96,11 +96,11 @@ def test_flop_formula_by_hand():
     bench = _load_bench()
     # Hopper, SPEC sizes, by hand: M = 100 * 30 rows; actor layers 22x256, 256x256, 256x3 (sum 71,936); critic
     # 22x512, 3x3, 515x512, 512x1 (sum 275,465). forward 2*71,936 + 3*275,465; critic backward 275,465 +
-    # 263,680 + 512; actor backward 263,680 + 512 + 9 + 71,936 + 65,536 + 768.
-    per_row = (2 * 71_936 + 3 * 275_465) + (275_465 + 263_680 + 512) + (263_680 + 512 + 9 + 71_936 + 65_536 + 768)
+    # 263,680 + 512; actor backward 3*512 (the join layer's action rows) + 512 + 9 + 71,936 + 65,536 + 768.
+    per_row = (2 * 71_936 + 3 * 275_465) + (275_465 + 263_680 + 512) + (3 * 512 + 512 + 9 + 71_936 + 65_536 + 768)
     flops = bench.fsddpg_update_flops(11, 3, 100, 30)
     assert flops["total"] == 2 * 3000 * per_row
-    assert flops["minimal"] == flops["total"] - 2 * 3000 * (515 - 3) * 512
+    assert flops["concatenated"] == flops["total"] + 2 * 3000 * (515 - 3) * 512
     assert flops["total"] == pytest.approx(flops["forward"] + flops["critic_backward"] + flops["actor_backward"])
 
 
