@@ -10,6 +10,10 @@
 # (exit 0); it exits 3 when MINUTES ran out first. A run is started only with at least 3 minutes left (resumed:
 # 1.5; JSNN_MIN_START_MINUTES / JSNN_MIN_RESUME_MINUTES), since its first chunk, compilation included, cannot
 # be cut short. Everything it runs is printed.
+#
+# JSNN_ALGOS (default "ddpg fsddpg") picks the agents, e.g. JSNN_ALGOS=fsddpg to train only the spiking agent,
+# whose encoder bounds then come from runs/ddpg-<robot> if that run finished, else from the shipped
+# models/<robot>-ddpg/bounds.npz.
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
@@ -23,7 +27,8 @@ start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
 
-for algo in ddpg fsddpg; do
+for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
+  [[ $algo == ddpg || $algo == fsddpg ]] || { echo "JSNN_ALGOS: unknown agent '$algo' (ddpg, fsddpg)" >&2; exit 2; }
   run=$runs/$algo-$robot
   if [[ ! -f $run/final_eval.json ]]; then
     budget=$(left)
@@ -37,7 +42,12 @@ for algo in ddpg fsddpg; do
     if [[ -f $run/checkpoints/LATEST ]]; then
       args+=(--resume)
     elif [[ $algo == fsddpg ]]; then
-      args+=(--bounds "$runs/ddpg-$robot")
+      bounds=$runs/ddpg-$robot
+      [[ -f $bounds/bounds.npz && -f $bounds/final_eval.json ]] || bounds=$models/$robot-ddpg
+      [[ -f $bounds/bounds.npz ]] || bounds=models/$robot-ddpg
+      [[ -f $bounds/bounds.npz ]] || { echo "FS-DDPG needs DDPG's bounds: no $runs/ddpg-$robot nor shipped" \
+        "models/$robot-ddpg (run with JSNN_ALGOS=ddpg first)" >&2; exit 2; }
+      args+=(--bounds "$bounds")
     fi
     rc=0
     say python3 experiments/train.py "${args[@]}" || rc=$?

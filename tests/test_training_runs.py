@@ -146,3 +146,39 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert "batch_size" in capsys.readouterr().err
     assert train_cli.main(["--env", "hopper", "--algo", "fsddpg", "--out", str(tmp_path / "y")]) == 2
     assert "--algo ddpg" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_reproduce_script_agent_by_agent(tmp_path):
+    """experiments/reproduce.sh, one agent per call (JSNN_ALGOS): DDPG, then FS-DDPG with the runs directory gone,
+    so its encoder bounds come from the exported models/<robot>-ddpg; both exported and evaluated."""
+    import os
+    import pathlib
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
+    env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
+           "JSNN_MIN_START_MINUTES": "0"}
+
+    def reproduce(algos):
+        return subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "--", "--seeds", "2", "--steps", "2000",
+                               *tiny], cwd=root, env={**env, "JSNN_ALGOS": algos}, capture_output=True, text=True)
+
+    bad = reproduce("ppo")
+    assert bad.returncode == 2 and "unknown agent 'ppo'" in bad.stderr
+    if not (root / "models" / "hopper-ddpg" / "bounds.npz").is_file():  # else the shipped bounds would serve
+        assert reproduce("fsddpg").returncode == 2  # no DDPG bounds anywhere yet
+    ddpg = reproduce("ddpg")
+    assert ddpg.returncode == 0, ddpg.stderr[-3000:]
+    assert (tmp_path / "models" / "hopper-ddpg" / "bounds.npz").is_file()
+    import shutil
+
+    shutil.rmtree(tmp_path / "runs")
+    fs = reproduce("fsddpg")
+    assert fs.returncode == 0, fs.stderr[-3000:]
+    assert "protocol done for hopper" in fs.stdout
+    assert f"--bounds {tmp_path / 'models' / 'hopper-ddpg'}" in fs.stderr
+    np.testing.assert_array_equal(load_bounds(tmp_path / "runs" / "fsddpg-hopper")[0],
+                                  load_bounds(tmp_path / "models" / "hopper-ddpg")[0])
+    assert (tmp_path / "models" / "hopper-fsddpg" / "config.json").is_file()
