@@ -82,9 +82,13 @@ class Trainer:
         )
 
     def update(self, state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
-        """One critic update (E15, E16), one actor update (E17) against the updated critic, then E18."""
+        """Sample a batch of `batch_size` transitions from replay, then `update_on_batch`."""
+        return self.update_on_batch(state, replay_sample(state.replay, key, self.config.batch_size))
+
+    def update_on_batch(self, state: TrainState, batch: Transition) -> tuple[TrainState, dict[str, jax.Array]]:
+        """One critic update (E15, E16), one actor update (E17) against the updated critic, then E18 (the order
+        of Stable-Baselines3's DDPG train step)."""
         cfg, agent = self.config, self.agent
-        batch = replay_sample(state.replay, key, cfg.batch_size)
         target = losses.td_target(agent, state.target_actor, state.target_critic, batch, cfg.gamma)
         (c_loss, c_aux), c_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
             state.critic, agent, batch, target)
