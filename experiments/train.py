@@ -9,6 +9,7 @@ update per environment step, 40x fewer sequential environment steps); on a CPU i
 from __future__ import annotations
 
 import argparse
+import math
 import pathlib
 import sys
 
@@ -36,7 +37,12 @@ def parse_args(argv=None):
                    help="checkpoint the full training state (replay included) at most this often, plus at a"
                         " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    for flag in ("max_minutes", "checkpoint_minutes"):
+        value = getattr(args, flag)
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            p.error(f"--{flag.replace('_', '-')} must be a finite number >= 0, got {value}")
+    return args
 
 
 def build_config(args):

@@ -123,9 +123,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     checkpoint and gives the same numbers as an uninterrupted run.
 
     Metrics, curves and each seed's best model are written after every evaluation group; the full training state
-    (with the replay buffer, the expensive part) is checkpointed when `checkpoint_minutes` have passed since the
-    last one, after the first group, at a `max_minutes` stop and at the end (None or 0: after every group). A killed run thus repeats at
-    most `checkpoint_minutes` of work, with the same numbers.
+    (with the replay buffer, the expensive part) is checkpointed after the first group, then once
+    `checkpoint_minutes` have passed since the last checkpoint, at a `max_minutes` stop and at the end (None or
+    0: after every group). A killed run thus repeats at most `checkpoint_minutes` of work, with the same numbers.
 
     With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
     (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
@@ -133,6 +133,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     device. Same numbers either way.
     """
     out = pathlib.Path(out_dir)
+    for name, value in (("max_minutes", max_minutes), ("checkpoint_minutes", checkpoint_minutes)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
     if config.algo == "fsddpg" and bounds is None:
         if (out / BOUNDS_FILE).is_file() and resume:
             bounds = load_bounds(out)

@@ -146,6 +146,12 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert "batch_size" in capsys.readouterr().err
     assert train_cli.main(["--env", "hopper", "--algo", "fsddpg", "--out", str(tmp_path / "y")]) == 2
     assert "--algo ddpg" in capsys.readouterr().err
+    for flag, value in (("--checkpoint-minutes", "-1"), ("--max-minutes", "nan")):
+        with pytest.raises(SystemExit):
+            train_cli.main(["--env", "hopper", flag, value])
+        assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="checkpoint_minutes"):
+        train_run(_pendulum_config(), tmp_path / "z", checkpoint_minutes=float("inf"))
 
 
 @pytest.mark.slow
