@@ -9,7 +9,6 @@ update per environment step, 40x fewer sequential environment steps); on a CPU i
 from __future__ import annotations
 
 import argparse
-import math
 import pathlib
 import sys
 
@@ -38,10 +37,13 @@ def parse_args(argv=None):
                         " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
+    from jsnn.run import check_minutes
+
     for flag in ("max_minutes", "checkpoint_minutes"):
-        value = getattr(args, flag)
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            p.error(f"--{flag.replace('_', '-')} must be a finite number >= 0, got {value}")
+        try:
+            check_minutes("--" + flag.replace("_", "-"), getattr(args, flag))
+        except ValueError as e:
+            p.error(str(e))
     return args
 
 

@@ -112,6 +112,12 @@ class RunResult:
     final_eval: dict[str, Any] | None
 
 
+def check_minutes(name: str, value: float | None) -> None:
+    """A time limit in minutes (`max_minutes`, `checkpoint_minutes`): None or a finite number >= 0."""
+    if value is not None and not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+
+
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
               resume: bool = False, force: bool = False, max_minutes: float | None = None,
               checkpoint_minutes: float | None = 5.0, progress: bool = True, tensorboard: bool = True,
@@ -133,9 +139,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     device. Same numbers either way.
     """
     out = pathlib.Path(out_dir)
-    for name, value in (("max_minutes", max_minutes), ("checkpoint_minutes", checkpoint_minutes)):
-        if value is not None and not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    check_minutes("max_minutes", max_minutes)
+    check_minutes("checkpoint_minutes", checkpoint_minutes)
     if config.algo == "fsddpg" and bounds is None:
         if (out / BOUNDS_FILE).is_file() and resume:
             bounds = load_bounds(out)

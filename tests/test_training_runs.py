@@ -160,6 +160,7 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     so its encoder bounds come from the exported models/<robot>-ddpg; both exported and evaluated."""
     import os
     import pathlib
+    import shutil
     import subprocess
 
     root = pathlib.Path(__file__).resolve().parents[1]
@@ -178,8 +179,6 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     ddpg = reproduce("ddpg")
     assert ddpg.returncode == 0, ddpg.stderr[-3000:]
     assert (tmp_path / "models" / "hopper-ddpg" / "bounds.npz").is_file()
-    import shutil
-
     shutil.rmtree(tmp_path / "runs")
     fs = reproduce("fsddpg")
     assert fs.returncode == 0, fs.stderr[-3000:]
