@@ -66,8 +66,10 @@ def table_rows(robot: str, runs: dict[str, dict | None]) -> list[str]:
         if s["gym"] is not None and s["gym"].get("gymnasium") is not None:
             g = s["gym"]["gymnasium"]
             gym = _pm(g["mean"], g["std"])
-        lines.append(f"| {robot} | {algo} | {_pm(f['mean'], f['std'])} | {gym} | {study} | "
-                     f"{f['wall_seconds'] / 60:.1f} min | {f['device']} |")
+        wall = "n/a" if f["wall_seconds"] is None else f"{f['wall_seconds'] / 60:.1f} min"
+        stopped = "" if f.get("steps_trained") is None else f" (training stopped at {f['steps_trained']:,} steps)"
+        lines.append(f"| {robot} | {algo} | {_pm(f['mean'], f['std'])}{stopped} | {gym} | {study} | {wall} | "
+                     f"{(f['training_device'] if 'training_device' in f else f['device']) or 'n/a'} |")
     return lines
 
 

@@ -36,6 +36,9 @@ def parse_args(argv=None):
                    help="checkpoint the full training state (replay included) at most this often, plus at a"
                         " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--finalize", action="store_true",
+                   help="do not train: give the run in --out that stopped for good and lost its checkpoints (a"
+                        " machine taken back) its final evaluation from best/ (final_eval.json, bounds.npz)")
     args = p.parse_args(argv)
     from jsnn.run import check_minutes
 
@@ -79,9 +82,18 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
-    from jsnn.run import RunDirError, TrainingDiverged, load_bounds, train_run
+    from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
     out = pathlib.Path(args.out or f"runs/{config.algo}-{config.env}")
+    if args.finalize:
+        try:
+            final = finalize_run(out)
+        except RunDirError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 1
+        if (final["env"], final["algo"]) != (config.env, config.algo):
+            print(f"note: {out} holds {final['algo']} on {final['env']} (its config.json was used)", file=sys.stderr)
+        return 0
     bounds = None
     if config.algo == "fsddpg":
         if args.bounds:

@@ -31,6 +31,7 @@ from jsnn.evaluate import make_evaluator, summarise_bounds
 from jsnn.train import make_train, with_matmul_precision
 
 BOUNDS_FILE = "bounds.npz"
+PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 
 
 class TrainingDiverged(RuntimeError):
@@ -219,6 +220,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
                 ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
                 last_checkpoint = time.time()
             _write_best_models(out, best_actor, config.seeds)
+            _write_progress(out, config, host)
             _write_metrics(out, host["rows"])
             _plot_learning_curve(out, host["rows"], config)
             if writer is not None:
@@ -311,7 +313,60 @@ def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
         save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
 
 
-def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent) -> dict[str, Any]:
+def _write_progress(out: pathlib.Path, config: TrainConfig, host: dict[str, Any]) -> None:
+    info = {"steps": host["steps"], "total_steps": config.total_steps, "wall_seconds": host["wall_seconds"],
+            "device": jax.devices()[0].device_kind, "best_step": host["best_step"],
+            "best_eval_return": host["best_return"]}
+    atomic_write_text(out / PROGRESS_FILE, json.dumps(info, indent=2) + "\n")
+
+
+def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
+    """The final evaluation of `train_run` for a run that stopped for good before `total_steps` and lost its
+    training state (a machine taken back with its checkpoints): each seed's best model from best/, the same
+    evaluation keys, episodes and outputs (final_eval.json; bounds.npz for DDPG, observed_bounds.npz for
+    FS-DDPG), with "steps_trained" saying where training stopped. Best steps and returns come from metrics.csv;
+    wall-clock and training device from progress.json where the run wrote one (else null). A run that can still
+    be resumed is refused: resume it instead.
+    """
+    from jsnn.models import ModelLoadError, load_models
+
+    out = pathlib.Path(out_dir)
+    if not (out / "config.json").is_file():
+        raise RunDirError(f"{out} is not a training run directory (no config.json)")
+    latest = CheckpointDir(out).latest()
+    if latest is not None:
+        raise RunDirError(f"{out} has a checkpoint at step {latest}: continue it with --resume instead")
+    try:
+        models = load_models(out)
+    except ModelLoadError as e:
+        raise RunDirError(f"cannot finalize {out}: {e}") from None
+    config = models.config
+    if models.seed_ids != tuple(range(config.seeds)):
+        raise RunDirError(f"{out}/best holds seeds {list(models.seed_ids)}, the config has {config.seeds}")
+    if not (out / "metrics.csv").is_file():
+        raise RunDirError(f"{out} has no metrics.csv, so the best models' steps are unknown")
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    host: dict[str, Any] = {"best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
+                            "wall_seconds": None}
+    for r in rows:  # the same rule as _evaluate_group: the first evaluation that beats all before it
+        s, ret = int(r["seed"]), float(r["eval_return_mean"])
+        if ret > host["best_return"][s]:
+            host["best_return"][s], host["best_step"][s] = ret, int(r["step"])
+    steps = max(int(r["step"]) for r in rows)
+    device = None
+    if (out / PROGRESS_FILE).is_file():
+        progress = json.loads((out / PROGRESS_FILE).read_text())
+        host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
+    evaluate = with_matmul_precision(make_evaluator(models.make_env(), models.agent, config.episode_length),
+                                     config.matmul_precision)
+    eval_root = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
+    final = _final_evaluation(config, evaluate, eval_root, models.actor_params, host, out, models.agent,
+                              extra={"steps_trained": steps, "training_device": device})
+    return final
+
+
+def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent,
+                      extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz (the best models
     themselves are already in best/, written with the run's last evaluation group)."""
     e = config.eval_episodes
@@ -329,6 +384,7 @@ def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathli
         "returns": returns.tolist(), "lengths": res.length.tolist(),
         "best_step": host["best_step"], "best_eval_return": host["best_return"],
         "wall_seconds": host["wall_seconds"], "device": jax.devices()[0].device_kind,
+        **(extra or {}),
     }
     atomic_write_text(out / "final_eval.json", json.dumps(final, indent=2) + "\n")
     stats = {k: np.asarray(v) for k, v in summarise_bounds(res).items()}

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 import sys
 
 import numpy as np
 import pytest
 
 from jsnn import config as config_lib
-from jsnn.run import RunDirError, TrainingDiverged, load_bounds, train_run
+from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
 TINY = dict(seeds=2, total_steps=2000, eval_every=1000, eval_episodes=2, final_eval_episodes=3, learning_starts=500,
             eval_group=2, episode_length=50, batch_size=16, actor_hidden=[16, 16], critic_hidden=[16, 16],
@@ -105,6 +106,24 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
     for a, b in zip(rows_full, rows_part):
         for k in ("step", "seed", "eval_return_mean", "critic_loss", "actor_loss", "q_mean"):
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
+    _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
+
+
+def _check_finalize_equals_final_evaluation(run, final):
+    """A run that lost its checkpoints (machine taken back) gets the very final evaluation train_run gives."""
+    with pytest.raises(RunDirError, match="--resume"):
+        finalize_run(run)
+    shutil.rmtree(run / "checkpoints")
+    (run / "final_eval.json").unlink()
+    (run / "bounds.npz").unlink()
+    again = finalize_run(run)
+    np.testing.assert_allclose(again["returns"], final["returns"], rtol=1e-6)
+    assert again["best_step"] == final["best_step"]
+    assert again["steps_trained"] == 3000
+    assert again["wall_seconds"] == final["wall_seconds"]  # from progress.json, written with the last group
+    assert again["training_device"] == final["device"]
+    assert json.loads((run / "final_eval.json").read_text())["returns"] == again["returns"]
+    assert load_bounds(run)[0].shape == (4,)
 
 
 def test_run_directory_safety(tmp_path):
