@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 import sys
 import tempfile
 import time
@@ -97,6 +98,8 @@ def test_notebooks_run_in_tiny_mode(tmp_path, monkeypatch):
     assert (run / "final_eval.json").is_file() and (run / "best" / "seed_0").is_dir()
     assert "tiny mode" in text and "final evaluation of the best models" in text
     assert ("rendered with MUJOCO_GL=" in text) or ("no OpenGL context" in text)
+    # the rollout cell loads a shipped model (models/hopper-ddpg is checked in), not the tiny run
+    assert re.search(r"models/hopper-(fs)?ddpg: (fs)?ddpg on hopper, 5 best model", text), text[-2000:]
     assert _images(nb) >= 4  # LIF, encoder raster, learning curve, rollout strip (or trajectory plot)
 
     nb, t_robust = _run("robustness", robust_dir)
