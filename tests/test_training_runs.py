@@ -171,6 +171,12 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
     with pytest.raises(ValueError, match="checkpoint_minutes"):
         train_run(_pendulum_config(), tmp_path / "z", checkpoint_minutes=float("inf"))
+    assert train_cli.main(["--env", "hopper", "--algo", "ddpg", "--out", str(tmp_path / "none"), "--finalize"]) == 1
+    assert "not a training run directory" in capsys.readouterr().err
+    (tmp_path / "bare").mkdir()
+    config_lib.save(_pendulum_config(), tmp_path / "bare" / "config.json")  # a run that never wrote best/
+    with pytest.raises(RunDirError, match="cannot finalize"):
+        finalize_run(tmp_path / "bare")
 
 
 @pytest.mark.slow
