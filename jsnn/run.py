@@ -168,7 +168,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     ckpt = CheckpointDir(out)
     root_key = jax.random.PRNGKey(config.seed)
     seed_keys = jax.random.split(jax.random.fold_in(root_key, 0), config.seeds)
-    eval_root = jax.random.fold_in(root_key, 1)
+    eval_root = _eval_root(config)
 
     state = trainer.init_seeds(sharding.pad_leading(seed_keys, seeds_padded))  # placed seed-sharded
     best_actor = jax.tree.map(sharding.to_host, host_view(state.actor))
@@ -258,6 +258,11 @@ def _check_finite(state, metrics, step: int) -> None:
         if not ok.all():
             raise TrainingDiverged(f"non-finite {name} parameters at step {step} in seed {np.flatnonzero(~ok)[0]};"
                                    f" the last good checkpoint is kept")
+
+
+def _eval_root(config: TrainConfig) -> jax.Array:
+    """The key every evaluation of a run derives from (with its step): the same for train_run and finalize_run."""
+    return jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
 
 
 def _eval_keys(eval_root, step: int, seeds: int, episodes: int):
@@ -359,8 +364,7 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
         host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
     evaluate = with_matmul_precision(make_evaluator(models.make_env(), models.agent, config.episode_length),
                                      config.matmul_precision)
-    eval_root = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
-    final = _final_evaluation(config, evaluate, eval_root, models.actor_params, host, out, models.agent,
+    final = _final_evaluation(config, evaluate, _eval_root(config), models.actor_params, host, out, models.agent,
                               extra={"steps_trained": steps, "training_device": device})
     return final
 
