@@ -48,6 +48,9 @@ def _check_run_files(out, cfg):
     s_min, s_max = load_bounds(out)
     assert s_min.shape == s_max.shape and np.all(s_min <= s_max)
     assert (out / "checkpoints" / "LATEST").is_file()
+    progress = json.loads((out / "progress.json").read_text())
+    assert progress["steps"] == progress["total_steps"] == cfg.total_steps
+    assert progress["best_step"] == final["best_step"] and progress["wall_seconds"] == final["wall_seconds"]
     for s in range(cfg.seeds):
         assert (out / "best" / f"seed_{s}").is_dir()
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
