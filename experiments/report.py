@@ -69,7 +69,7 @@ def table_rows(robot: str, runs: dict[str, dict | None]) -> list[str]:
         wall = "n/a" if f["wall_seconds"] is None else f"{f['wall_seconds'] / 60:.1f} min"
         stopped = "" if f.get("steps_trained") is None else f" (training stopped at {f['steps_trained']:,} steps)"
         lines.append(f"| {robot} | {algo} | {_pm(f['mean'], f['std'])}{stopped} | {gym} | {study} | {wall} | "
-                     f"{(f['training_device'] if 'training_device' in f else f['device']) or 'n/a'} |")
+                     f"{f.get('training_device', f['device']) or 'n/a'} |")
     return lines
 
 

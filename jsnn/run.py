@@ -241,7 +241,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         print(f"paused at step {steps} of {config.total_steps}; continue with --resume")
         return RunResult(out, False, steps, None)
 
-    final = _final_evaluation(config, evaluate, eval_root, best_actor, host, out, agent)
+    final = _final_evaluation(config, evaluate, eval_root, best_actor, host, out)
     return RunResult(out, True, steps, final)
 
 
@@ -298,11 +298,18 @@ def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):
                    "eval_length": float(res.length[g, s].mean()), "env_steps_per_s": float(sps)}
             row.update({k: float(v[s]) for k, v in metrics.items()})
             rows.append(row)
-            if row["eval_return_mean"] > host["best_return"][s]:
-                host["best_return"][s] = row["eval_return_mean"]
-                host["best_step"][s] = step
+            if _record_if_best(host, s, step, row["eval_return_mean"]):
                 best_actor = jax.tree.map(lambda b, p: _set_row(b, s, p[s]), best_actor, snap)
     return rows, best_actor
+
+
+def _record_if_best(host: dict[str, Any], seed: int, step: int, eval_return: float) -> bool:
+    """The best-model rule: an evaluation that beats every earlier one of its seed (ties keep the earlier)
+    becomes the seed's best; recorded in host["best_return"] / host["best_step"]. True when it did."""
+    if eval_return <= host["best_return"][seed]:
+        return False
+    host["best_return"][seed], host["best_step"][seed] = eval_return, step
+    return True
 
 
 def _set_row(stacked: np.ndarray, row: int, value: np.ndarray) -> np.ndarray:
@@ -353,10 +360,8 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     host: dict[str, Any] = {"best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
                             "wall_seconds": None}
-    for r in rows:  # the same rule as _evaluate_group: the first evaluation that beats all before it
-        s, ret = int(r["seed"]), float(r["eval_return_mean"])
-        if ret > host["best_return"][s]:
-            host["best_return"][s], host["best_step"][s] = ret, int(r["step"])
+    for r in rows:
+        _record_if_best(host, int(r["seed"]), int(r["step"]), float(r["eval_return_mean"]))
     steps = max(int(r["step"]) for r in rows)
     device = None
     if (out / PROGRESS_FILE).is_file():
@@ -364,12 +369,12 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
         host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
     evaluate = with_matmul_precision(make_evaluator(models.make_env(), models.agent, config.episode_length),
                                      config.matmul_precision)
-    final = _final_evaluation(config, evaluate, _eval_root(config), models.actor_params, host, out, models.agent,
+    final = _final_evaluation(config, evaluate, _eval_root(config), models.actor_params, host, out,
                               extra={"steps_trained": steps, "training_device": device})
     return final
 
 
-def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path, agent,
+def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path,
                       extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz (the best models
     themselves are already in best/, written with the run's last evaluation group)."""
