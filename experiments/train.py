@@ -105,7 +105,9 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
     print(f"training {config.algo} on {config.env}: {config.seeds} seeds x {config.total_steps} steps, "
-          f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step -> {out}")
+          f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step"
+          + (f" (the first {config.early_steps} steps: {config.early_envs_per_seed} envs/seed)"
+             if config.early_steps else "") + f" -> {out}")
     try:
         result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
                            max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,

@@ -115,6 +115,11 @@ class CheckpointDir:
             shutil.rmtree(old, ignore_errors=True)
         return path
 
+    def latest_host(self) -> dict[str, Any] | None:
+        """The host-side progress of the newest checkpoint (steps, ...), None without one."""
+        path = self.latest()
+        return None if path is None else json.loads((path / "host.json").read_text())
+
     def restore(self, like: Any) -> tuple[Any, dict[str, Any]]:
         path = self.latest()
         if path is None:

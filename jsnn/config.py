@@ -38,6 +38,9 @@ class TrainConfig:
 
     Throughput: `envs_per_seed` environments step together per seed; `updates_per_vector_step` updates follow
     each vector step (default None = envs_per_seed, which keeps the study's one update per environment step).
+    An early phase (`early_steps` > 0) runs the first `early_steps` steps per seed with `early_envs_per_seed`
+    environments and one update per environment step, then switches to envs_per_seed (`early_config`):
+    many environments per seed from the start pin some DDPG actors (RESULTS.md, "Seed collapse").
     """
 
     env: str = "hopper"
@@ -68,6 +71,8 @@ class TrainConfig:
     # throughput
     envs_per_seed: int = 1
     updates_per_vector_step: int | None = None
+    early_steps: int = 0  # 0 = no early phase
+    early_envs_per_seed: int = 8
     # networks
     actor_hidden: tuple[int, ...] = (256, 256)
     critic_hidden: tuple[int, ...] = (512, 512)  # MLP critic; spiking critic uses critic_state_hidden + hidden[1:]
@@ -97,6 +102,17 @@ class TrainConfig:
     def replay_capacity(self) -> int:
         """Rows actually allocated: a buffer larger than the run's total steps never fills, so it is capped."""
         return min(self.buffer_size, self.total_steps)
+
+    def early_config(self) -> "TrainConfig | None":
+        """The layout of the early phase (steps < early_steps): early_envs_per_seed environments, one update per
+        environment step, everything else as this config; None without an early phase."""
+        if self.early_steps == 0:
+            return None
+        return self.replace(envs_per_seed=self.early_envs_per_seed, updates_per_vector_step=None, early_steps=0)
+
+    def layout_at(self, steps: int) -> "TrainConfig":
+        """The config whose layout (envs_per_seed, updates per vector step) trains from `steps` on."""
+        return self.early_config() if steps < self.early_steps else self
 
     def env_options(self) -> dict[str, int]:
         """Keyword arguments of `envs.make` for this config: only the solver caps it sets (the rest keep the
@@ -203,6 +219,15 @@ def validate(cfg: TrainConfig) -> None:
     need(cfg.total_steps % cfg.eval_every == 0, "total_steps", f"must be a multiple of eval_every={cfg.eval_every}")
     need(cfg.learning_starts % cfg.envs_per_seed == 0, "learning_starts",
          f"must be a multiple of envs_per_seed={cfg.envs_per_seed}")
+    need(cfg.early_steps >= 0, "early_steps", "must be >= 0 (0 = no early phase)")
+    need(cfg.early_envs_per_seed >= 1, "early_envs_per_seed", "must be >= 1")
+    if cfg.early_steps:
+        need(cfg.early_steps % cfg.eval_every == 0, "early_steps", f"must be a multiple of eval_every={cfg.eval_every}")
+        need(cfg.early_steps < cfg.total_steps, "early_steps", f"must be below total_steps={cfg.total_steps}")
+        need(cfg.eval_every % cfg.early_envs_per_seed == 0, "early_envs_per_seed",
+             f"must divide eval_every={cfg.eval_every}")
+        need(cfg.learning_starts % cfg.early_envs_per_seed == 0, "early_envs_per_seed",
+             f"must divide learning_starts={cfg.learning_starts}")
     need(cfg.learning_starts <= cfg.total_steps, "learning_starts", "must not exceed total_steps")
     need(all(h >= 1 for h in cfg.actor_hidden) and cfg.actor_hidden, "actor_hidden", "must be a non-empty list of positive ints")
     need(all(h >= 1 for h in cfg.critic_hidden) and cfg.critic_hidden, "critic_hidden", "must be a non-empty list of positive ints")

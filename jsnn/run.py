@@ -162,6 +162,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
     trainer = make_train(config, batched, agent, mesh)
+    early = config.early_config()
+    early_trainer = None if early is None else make_train(early, make_env(early)[1], agent, mesh)
+    trainer_at = lambda steps: early_trainer if steps < config.early_steps else trainer  # the layout from `steps`
     evaluate = sharding.data_parallel(
         with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
     host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
@@ -170,16 +173,18 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     seed_keys = jax.random.split(jax.random.fold_in(root_key, 0), config.seeds)
     eval_root = _eval_root(config)
 
-    state = trainer.init_seeds(sharding.pad_leading(seed_keys, seeds_padded))  # placed seed-sharded
+    latest = ckpt.latest_host() if resume else None
+    if resume and latest is None:
+        raise RunDirError(f"nothing to resume in {out}: no checkpoint yet")
+    # the state is built in the layout of the step it starts (or resumes) from: the checkpoint's shapes
+    state = trainer_at(latest["steps"] if latest else 0).init_seeds(sharding.pad_leading(seed_keys, seeds_padded))
     best_actor = jax.tree.map(sharding.to_host, host_view(state.actor))
     host: dict[str, Any] = {"steps": 0, "best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
                             "rows": [], "wall_seconds": 0.0}
-    if resume and ckpt.latest() is not None:
+    if latest is not None:
         restored, host = ckpt.restore({"train": host_view(state), "best_actor": best_actor})
         state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
-    elif resume:
-        raise RunDirError(f"nothing to resume in {out}: no checkpoint yet")
 
     writer = _tensorboard(out) if tensorboard else None
     bar = _progress(config.total_steps, host["steps"]) if progress else None
@@ -193,7 +198,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
-        state, metrics = trainer.chunk_seeds(state, config.eval_every // config.envs_per_seed)
+        phase = trainer_at(steps)
+        state, metrics = phase.chunk_seeds(state, config.eval_every // phase.config.envs_per_seed)
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         chunk_seconds = time.time() - t0
         sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
@@ -202,6 +208,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         if bar is not None:
             bar.update(end - steps)
         steps = end
+        if trainer_at(steps) is not phase:  # the early phase is over: continue in the main layout
+            state = trainer_at(steps).adopt_seeds(state)
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
         time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes

@@ -81,6 +81,15 @@ class Trainer:
             steps=jnp.zeros((), jnp.int32), updates=jnp.zeros((), jnp.int32),
         )
 
+    def adopt(self, state: TrainState) -> TrainState:
+        """`state`, trained in another layout (envs_per_seed), continued in this trainer's: parameters, optimiser
+        states, replay and counters carry over; the environments are reset (key split from the state's) and the
+        exploration noise restarts. Unfinished episodes of the old layout end there; their transitions stay in
+        replay. For the switch out of the early phase (TrainConfig.early_config)."""
+        key, k_env = jax.random.split(state.key)
+        return state.replace(env_state=self.env.reset(k_env), key=key,
+                             noise=noise_init(self.config.envs_per_seed, self.agent.action_size))
+
     def update(self, state: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
         """Sample a batch of `batch_size` transitions from replay, then `update_on_batch`."""
         return self.update_on_batch(state, replay_sample(state.replay, key, self.config.batch_size))
@@ -177,6 +186,16 @@ class Trainer:
         from jsnn.sharding import put_sharded
 
         return lambda keys: put_sharded(init(keys), self.mesh)
+
+    @functools.cached_property
+    def adopt_seeds(self) -> Callable[[TrainState], TrainState]:
+        """`adopt` for a state with a leading seed axis; its buffers are donated."""
+        fn = jax.vmap(self.adopt)
+        if self.mesh is not None:
+            from jsnn.sharding import AXIS, shard_jit
+
+            return shard_jit(fn, self.mesh, in_specs=(P(AXIS),), out_specs=P(AXIS), donate_argnums=(0,))
+        return jax.jit(fn, donate_argnums=(0,))
 
     @functools.cached_property
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:

@@ -187,6 +187,10 @@ def test_presets_hold_spec_table():
     (["envs_per_seed=3"], "eval_every"),
     (["surrogate=sigmoid"], "surrogate"),
     (["matmul_precision=fp8"], "matmul_precision"),
+    (["early_steps=15000"], "early_steps"),  # not a multiple of eval_every
+    (["early_steps=1000000"], "early_steps"),  # no main phase left
+    (["early_steps=10000", "early_envs_per_seed=3"], "early_envs_per_seed"),
+    (["early_steps=-10000"], "early_steps"),
 ])
 def test_bad_config_names_the_field(override, field):
     with pytest.raises(ConfigError, match=field):
@@ -251,3 +255,27 @@ def test_actor_saturation_metric():
     big = jax.tree.map(lambda x: x * 100.0, actor)
     _, aux = losses.actor_loss(big, agent, critic, obs)
     assert float(aux["actor/saturation"]) > 0.95
+
+
+def test_adopt_carries_learning_and_replay_into_the_new_layout():
+    """Trainer.adopt (the switch out of the early phase): parameters, optimiser states, replay and counters are
+    the old state's, bit for bit; environments and noise take the new layout's shapes."""
+    from jsnn.run import make_env
+    from jsnn.train import _LEARNED_FIELDS, make_train
+
+    cfg = _tiny_config("ddpg", envs_per_seed=4, early_steps=500, early_envs_per_seed=2, learning_starts=12)
+    early = cfg.early_config()
+    assert (early.envs_per_seed, early.updates_per_step, early.early_steps) == (2, 2, 0)
+    assert cfg.layout_at(0) == early and cfg.layout_at(499) == early and cfg.layout_at(500) is cfg
+    env, _ = make_env(cfg)
+    agent = make_agent(cfg, env.action_size)
+    small, big = (make_train(c, make_env(c)[1], agent) for c in (early, cfg))
+    state, _ = jax.jit(lambda s: small.chunk(s, 20))(small.init(jax.random.PRNGKey(3)))
+    adopted = jax.jit(big.adopt)(state)
+    for field in _LEARNED_FIELDS + ("replay", "steps"):
+        jax.tree.map(np.testing.assert_array_equal, getattr(adopted, field), getattr(state, field))
+    assert int(adopted.steps) == 40 and int(adopted.replay.size) == 40
+    assert adopted.env_state.obs.shape == (4, env.observation_size) and adopted.noise.shape == (4, 1)
+    assert not np.array_equal(np.asarray(adopted.key), np.asarray(state.key))
+    next_state, _ = jax.jit(lambda s: big.chunk(s, 2))(adopted)  # the new layout trains on from it
+    assert int(next_state.steps) == 48 and int(next_state.replay.size) == 48

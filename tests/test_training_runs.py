@@ -112,6 +112,25 @@ def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
     _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
 
 
+def test_early_phase_switches_layout_and_resumes_across_the_switch(tmp_path):
+    """early_steps: the first 2000 steps at 2 envs per seed, then 4 (TrainConfig.early_config); a run paused inside
+    the early phase resumes in its layout, switches, and gives the uninterrupted run's numbers."""
+    cfg = _pendulum_config(early_steps=2000, early_envs_per_seed=2)
+    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False)
+    rows = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
+    # vector steps that learned per chunk: (1000 - 400) / 2 in the first, 1000 / 2 in the second (early layout),
+    # 1000 / 4 in the third
+    assert [float(r["learn_steps"]) for r in rows if r["seed"] == "0"] == [300.0, 500.0, 250.0]
+    part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
+    assert part.steps == 1000 and not part.finished  # checkpointed in the early layout
+    resumed = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, resume=True)
+    np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    rows_part = list(csv.DictReader((tmp_path / "part" / "metrics.csv").open()))
+    for a, b in zip(rows, rows_part, strict=True):
+        for k in ("eval_return_mean", "critic_loss", "q_mean", "learn_steps"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
+
+
 def _check_finalize_equals_final_evaluation(run, final):
     """A run that lost its checkpoints (machine taken back) gets the very final evaluation train_run gives."""
     with pytest.raises(RunDirError, match="--resume"):
