@@ -12,8 +12,8 @@
 # be cut short. Everything it runs is printed.
 #
 # JSNN_ALGOS (default "ddpg fsddpg") picks the agents, e.g. JSNN_ALGOS=fsddpg to train only the spiking agent,
-# whose encoder bounds then come from runs/ddpg-<robot> if that run finished, else from the shipped
-# models/<robot>-ddpg/bounds.npz.
+# whose encoder bounds then come from runs/ddpg-<robot> if that run finished, else from the exported
+# $JSNN_MODELS/<robot>-ddpg, else from the shipped models/<robot>-ddpg/bounds.npz (JSNN_SHIPPED_MODELS).
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
@@ -23,6 +23,7 @@ if [[ $# -gt 0 && $1 != "--" ]]; then minutes=$1; shift; fi
 extra=("$@")
 runs=${JSNN_RUNS:-runs}
 models=${JSNN_MODELS:-models}
+shipped=${JSNN_SHIPPED_MODELS:-models}  # the models checked in with the repository (bounds of last resort)
 start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
@@ -44,9 +45,9 @@ for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
     elif [[ $algo == fsddpg ]]; then
       bounds=$runs/ddpg-$robot
       [[ -f $bounds/bounds.npz && -f $bounds/final_eval.json ]] || bounds=$models/$robot-ddpg
-      [[ -f $bounds/bounds.npz ]] || bounds=models/$robot-ddpg
+      [[ -f $bounds/bounds.npz ]] || bounds=$shipped/$robot-ddpg
       [[ -f $bounds/bounds.npz ]] || { echo "FS-DDPG needs DDPG's bounds: no $runs/ddpg-$robot nor shipped" \
-        "models/$robot-ddpg (run with JSNN_ALGOS=ddpg first)" >&2; exit 2; }
+        "$shipped/$robot-ddpg (run with JSNN_ALGOS=ddpg first)" >&2; exit 2; }
       args+=(--bounds "$bounds")
     fi
     rc=0

@@ -213,7 +213,7 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
-           "JSNN_MIN_START_MINUTES": "0"}
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_SHIPPED_MODELS": str(tmp_path / "no-shipped-models")}
 
     def reproduce(algos):
         return subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "--", "--seeds", "2", "--steps", "2000",
@@ -221,8 +221,8 @@ def test_reproduce_script_agent_by_agent(tmp_path):
 
     bad = reproduce("ppo")
     assert bad.returncode == 2 and "unknown agent 'ppo'" in bad.stderr
-    if not (root / "models" / "hopper-ddpg" / "bounds.npz").is_file():  # else the shipped bounds would serve
-        assert reproduce("fsddpg").returncode == 2  # no DDPG bounds anywhere yet
+    none = reproduce("fsddpg")
+    assert none.returncode == 2 and "needs DDPG's bounds" in none.stderr  # no DDPG bounds anywhere yet
     ddpg = reproduce("ddpg")
     assert ddpg.returncode == 0, ddpg.stderr[-3000:]
     assert (tmp_path / "models" / "hopper-ddpg" / "bounds.npz").is_file()
