@@ -3,7 +3,8 @@
 The study's hyperparameters for (algo, env) come from experiments/configs/<algo>_<env>.yaml; `--config FILE`
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
 `envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
-update per environment step, 40x fewer sequential environment steps); on a CPU it defaults to 1.
+update per environment step, 40x fewer sequential environment steps), after an early phase of the first 10k
+steps per seed at 8 (`early_steps`, `early_envs_per_seed`); on a CPU it defaults to 1.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 GPU_ENVS_PER_SEED = 40
+# ... after an early phase of 10k steps per seed at 8 envs/seed: 40 from the start pins a quarter of DDPG's seeds
+# (RESULTS.md, "Seed collapse")
+GPU_EARLY_STEPS, GPU_EARLY_ENVS_PER_SEED = 10_000, 8
 
 
 def parse_args(argv=None):
@@ -66,11 +70,27 @@ def build_config(args):
     explicit = {kv.split("=", 1)[0].strip() for kv in args.set}
     if args.config:
         explicit |= set(config_lib.read_file(args.config))
-    if "envs_per_seed" not in explicit and jax.default_backend() == "gpu":
+    gpu_layout = "envs_per_seed" not in explicit and jax.default_backend() == "gpu"
+    if gpu_layout:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
     env = args.env.lower()
-    return config_lib.load(args.algo, env, args.config, overrides + args.set, preset=config_lib.preset_path(
-        args.algo, env).is_file())
+    load = lambda extra: config_lib.load(args.algo, env, args.config, overrides + extra + args.set,
+                                         preset=config_lib.preset_path(args.algo, env).is_file())
+    config = load([])
+    if gpu_layout and not explicit & {"early_steps", "early_envs_per_seed"}:
+        early = gpu_early_phase(config)
+        if early:
+            config = load([f"early_steps={early}", f"early_envs_per_seed={GPU_EARLY_ENVS_PER_SEED}"])
+    return config
+
+
+def gpu_early_phase(config) -> int:
+    """Steps of the GPU default's early phase for `config`: GPU_EARLY_STEPS rounded up to a multiple of
+    eval_every, or 0 where that leaves no main phase or the early layout does not divide the config's steps."""
+    steps = -(-GPU_EARLY_STEPS // config.eval_every) * config.eval_every
+    n = GPU_EARLY_ENVS_PER_SEED
+    fits = steps < config.total_steps and config.eval_every % n == 0 and config.learning_starts % n == 0
+    return steps if fits else 0
 
 
 def main(argv=None) -> int:

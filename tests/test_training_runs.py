@@ -201,6 +201,25 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         finalize_run(tmp_path / "bare")
 
 
+def test_gpu_default_layout_has_an_early_phase(monkeypatch):
+    """On a GPU train.py defaults to 40 envs/seed after 10k steps at 8; explicit layouts are kept as given."""
+    import jax
+
+    sys.path.insert(0, "experiments")
+    import train as train_cli
+
+    build = lambda *argv: train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "ddpg", *argv]))
+    cpu = build()
+    assert (cpu.envs_per_seed, cpu.early_steps) == (1, 0)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    gpu = build()
+    assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (40, 40, 10000, 8)
+    assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
+    assert build("--steps", "10000").early_steps == 0  # no main phase would be left
+    assert build("--set", "early_steps=0").early_steps == 0
+    assert (build("--set", "envs_per_seed=8").envs_per_seed, build("--set", "envs_per_seed=8").early_steps) == (8, 0)
+
+
 @pytest.mark.slow
 def test_reproduce_script_agent_by_agent(tmp_path):
     """experiments/reproduce.sh, one agent per call (JSNN_ALGOS): DDPG, then FS-DDPG with the runs directory gone,
