@@ -4,7 +4,8 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
 `envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
 update per environment step, 40x fewer sequential environment steps), after an early phase of the first 10k
-steps per seed at 8 (`early_steps`, `early_envs_per_seed`); on a CPU it defaults to 1.
+steps per seed at 8 (`early_steps`, `early_envs_per_seed`), and 25 snapshots are evaluated per batched rollout
+(`eval_group`, 10 on a CPU); on a CPU envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -19,6 +20,9 @@ GPU_ENVS_PER_SEED = 40
 # ... after an early phase of 10k steps per seed at 8 envs/seed: 40 from the start pins a quarter of DDPG's seeds
 # (RESULTS.md, "Seed collapse")
 GPU_EARLY_STEPS, GPU_EARLY_ENVS_PER_SEED = 10_000, 8
+# snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
+# steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
+GPU_EVAL_GROUP = 25
 
 
 def parse_args(argv=None):
@@ -73,6 +77,8 @@ def build_config(args):
     gpu_layout = "envs_per_seed" not in explicit and jax.default_backend() == "gpu"
     if gpu_layout:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
+    if "eval_group" not in explicit and jax.default_backend() == "gpu":
+        overrides.append(f"eval_group={GPU_EVAL_GROUP}")
     env = args.env.lower()
     load = lambda extra: config_lib.load(args.algo, env, args.config, overrides + extra + args.set,
                                          preset=config_lib.preset_path(args.algo, env).is_file())

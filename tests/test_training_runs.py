@@ -210,10 +210,11 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
 
     build = lambda *argv: train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "ddpg", *argv]))
     cpu = build()
-    assert (cpu.envs_per_seed, cpu.early_steps) == (1, 0)
+    assert (cpu.envs_per_seed, cpu.early_steps, cpu.eval_group) == (1, 0, 10)
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     gpu = build()
     assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (40, 40, 10000, 8)
+    assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
     assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
     assert build("--steps", "10000").early_steps == 0  # no main phase would be left
     assert build("--set", "early_steps=0").early_steps == 0
