@@ -3,8 +3,8 @@
 The study's hyperparameters for (algo, env) come from experiments/configs/<algo>_<env>.yaml; `--config FILE`
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
 `envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
-update per environment step, 40x fewer sequential environment steps), after an early phase of the first 10k
-steps per seed at 8 (`early_steps`, `early_envs_per_seed`), and 25 snapshots are evaluated per batched rollout
+update per environment step, 40x fewer sequential environment steps), after an early phase at 8 that ends ~9k
+steps after learning starts (`early_steps`, `early_envs_per_seed`; Hopper 10k, HalfCheetah 20k), and 25 snapshots are evaluated per batched rollout
 (`eval_group`, 10 on a CPU); on a CPU envs_per_seed defaults to 1.
 """
 
@@ -17,9 +17,10 @@ import sys
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 GPU_ENVS_PER_SEED = 40
-# ... after an early phase of 10k steps per seed at 8 envs/seed: 40 from the start pins a quarter of DDPG's seeds
-# (RESULTS.md, "Seed collapse")
-GPU_EARLY_STEPS, GPU_EARLY_ENVS_PER_SEED = 10_000, 8
+# ... after an early phase at 8 envs/seed that lasts GPU_EARLY_LEARNING_STEPS past learning_starts, rounded up to
+# eval_every (Hopper: 10k steps, HalfCheetah: 20k): 40 from the start pins a quarter of DDPG's seeds (RESULTS.md,
+# "Seed collapse"; checked on Hopper with 10k)
+GPU_EARLY_LEARNING_STEPS, GPU_EARLY_ENVS_PER_SEED = 9_000, 8
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
 GPU_EVAL_GROUP = 25
@@ -91,9 +92,10 @@ def build_config(args):
 
 
 def gpu_early_phase(config) -> int:
-    """Steps of the GPU default's early phase for `config`: GPU_EARLY_STEPS rounded up to a multiple of
-    eval_every, or 0 where that leaves no main phase or the early layout does not divide the config's steps."""
-    steps = -(-GPU_EARLY_STEPS // config.eval_every) * config.eval_every
+    """Steps of the GPU default's early phase for `config`: learning_starts + GPU_EARLY_LEARNING_STEPS rounded up
+    to a multiple of eval_every, or 0 where that leaves no main phase or the early layout does not divide the
+    config's steps."""
+    steps = -(-(config.learning_starts + GPU_EARLY_LEARNING_STEPS) // config.eval_every) * config.eval_every
     n = GPU_EARLY_ENVS_PER_SEED
     fits = steps < config.total_steps and config.eval_every % n == 0 and config.learning_starts % n == 0
     return steps if fits else 0

@@ -202,7 +202,8 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
 
 def test_gpu_default_layout_has_an_early_phase(monkeypatch):
-    """On a GPU train.py defaults to 40 envs/seed after 10k steps at 8; explicit layouts are kept as given."""
+    """On a GPU train.py defaults to 40 envs/seed after an early phase at 8 (Hopper: 10k steps); explicit layouts
+    are kept as given."""
     import jax
 
     sys.path.insert(0, "experiments")
@@ -216,6 +217,8 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
     assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (40, 40, 10000, 8)
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
     assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
+    cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
+    assert cheetah.learning_starts == 10000 and cheetah.early_steps == 20000  # ~9k steps of learning at 8 envs
     assert build("--steps", "10000").early_steps == 0  # no main phase would be left
     assert build("--set", "early_steps=0").early_steps == 0
     assert (build("--set", "envs_per_seed=8").envs_per_seed, build("--set", "envs_per_seed=8").early_steps) == (8, 0)
