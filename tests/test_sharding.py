@@ -98,7 +98,7 @@ def test_mjx_trainer_and_physics_grid_sharded_equal_one_device(tmp_path):
 @pytest.mark.slow
 def test_train_run_sharded_padded_and_resumed(tmp_path):
     """train_run with 3 seeds on 4 devices (padded to 4), then resumed on 2 devices and on 1: every number equals
-    the one-device run."""
+    the one-device run (with an early phase: its switch of layout runs sharded too)."""
     info = _run_worker("train_run", tmp_path)
     assert info["printed_sharding"]
     assert info["final_equal"] and info["metrics_equal"], info
@@ -273,7 +273,7 @@ def _worker_train_run(out: pathlib.Path, resume: bool) -> dict:
 
     from jsnn.run import train_run
 
-    cfg = _tiny_config(seeds=3, total_steps=180)
+    cfg = _tiny_config(seeds=3, total_steps=180, early_steps=60, early_envs_per_seed=1)  # adopt, sharded too
     info: dict = {}
     if not resume:
         train_run(cfg, out / "one", progress=False, tensorboard=False, shard=False)
