@@ -259,23 +259,36 @@ def test_actor_saturation_metric():
 
 def test_adopt_carries_learning_and_replay_into_the_new_layout():
     """Trainer.adopt (the switch out of the early phase): parameters, optimiser states, replay and counters are
-    the old state's, bit for bit; environments and noise take the new layout's shapes."""
-    from jsnn.run import make_env
+    the old state's, bit for bit; environments and noise take the new layout's shapes. The environment is a
+    stand-in (adopt only resets it); the early-phase training run test uses the real one."""
     from jsnn.train import _LEARNED_FIELDS, make_train
+
+    class StandInEnv:
+        observation_size = 4
+
+        def __init__(self, num_envs):
+            self.num_envs = num_envs
+
+        def reset(self, key):
+            return {"obs": jax.random.normal(key, (self.num_envs, 4))}
 
     cfg = _tiny_config("ddpg", envs_per_seed=4, early_steps=500, early_envs_per_seed=2, learning_starts=12)
     early = cfg.early_config()
     assert (early.envs_per_seed, early.updates_per_step, early.early_steps) == (2, 2, 0)
     assert cfg.layout_at(0) == early and cfg.layout_at(499) == early and cfg.layout_at(500) is cfg
-    env, _ = make_env(cfg)
-    agent = make_agent(cfg, env.action_size)
-    small, big = (make_train(c, make_env(c)[1], agent) for c in (early, cfg))
-    state, _ = jax.jit(lambda s: small.chunk(s, 20))(small.init(jax.random.PRNGKey(3)))
+    agent = make_agent(cfg, 1)
+    small, big = make_train(early, StandInEnv(2), agent), make_train(cfg, StandInEnv(4), agent)
+    state = small.init(jax.random.PRNGKey(3))
+    rows = Transition(obs=jnp.ones((40, 4)), action=jnp.ones((40, 1)), reward=jnp.arange(40.0),
+                      next_obs=jnp.ones((40, 4)), terminated=jnp.zeros(40))
+    state = state.replace(replay=replay_add(state.replay, rows), steps=jnp.asarray(40, jnp.int32),
+                          updates=jnp.asarray(30, jnp.int32))
     adopted = jax.jit(big.adopt)(state)
     for field in _LEARNED_FIELDS + ("replay", "steps"):
         jax.tree.map(np.testing.assert_array_equal, getattr(adopted, field), getattr(state, field))
-    assert int(adopted.steps) == 40 and int(adopted.replay.size) == 40
-    assert adopted.env_state.obs.shape == (4, env.observation_size) and adopted.noise.shape == (4, 1)
+    assert int(adopted.steps) == 40 and int(adopted.replay.size) == 40 and int(adopted.updates) == 30
+    assert adopted.env_state["obs"].shape == (4, 4) and adopted.noise.shape == (4, 1)
+    assert state.env_state["obs"].shape == (2, 4) and state.noise.shape == (2, 1)
     assert not np.array_equal(np.asarray(adopted.key), np.asarray(state.key))
-    next_state, _ = jax.jit(lambda s: big.chunk(s, 2))(adopted)  # the new layout trains on from it
-    assert int(next_state.steps) == 48 and int(next_state.replay.size) == 48
+    with pytest.raises(ValueError, match="envs_per_seed"):
+        make_train(cfg, StandInEnv(2), agent)
