@@ -4,8 +4,8 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
 `envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
 update per environment step, 40x fewer sequential environment steps), after an early phase at 8 that ends ~9k
-steps after learning starts (`early_steps`, `early_envs_per_seed`; Hopper 10k, HalfCheetah 20k), and 25 snapshots are evaluated per batched rollout
-(`eval_group`, 10 on a CPU); on a CPU envs_per_seed defaults to 1.
+steps after learning starts (`early_steps`, `early_envs_per_seed`; Hopper 10k, HalfCheetah 20k), and 25
+snapshots are evaluated per batched rollout (`eval_group`, 10 on a CPU); on a CPU envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -75,19 +75,17 @@ def build_config(args):
     explicit = {kv.split("=", 1)[0].strip() for kv in args.set}
     if args.config:
         explicit |= set(config_lib.read_file(args.config))
-    gpu_layout = "envs_per_seed" not in explicit and jax.default_backend() == "gpu"
+    on_gpu = jax.default_backend() == "gpu"
+    gpu_layout = on_gpu and "envs_per_seed" not in explicit
     if gpu_layout:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
-    if "eval_group" not in explicit and jax.default_backend() == "gpu":
+    if on_gpu and "eval_group" not in explicit:
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
     env = args.env.lower()
-    load = lambda extra: config_lib.load(args.algo, env, args.config, overrides + extra + args.set,
-                                         preset=config_lib.preset_path(args.algo, env).is_file())
-    config = load([])
-    if gpu_layout and not explicit & {"early_steps", "early_envs_per_seed"}:
-        early = gpu_early_phase(config)
-        if early:
-            config = load([f"early_steps={early}", f"early_envs_per_seed={GPU_EARLY_ENVS_PER_SEED}"])
+    config = config_lib.load(args.algo, env, args.config, overrides + args.set,
+                             preset=config_lib.preset_path(args.algo, env).is_file())
+    if gpu_layout and not explicit & {"early_steps", "early_envs_per_seed"} and (early := gpu_early_phase(config)):
+        config = config.replace(early_steps=early, early_envs_per_seed=GPU_EARLY_ENVS_PER_SEED)
     return config
 
 

@@ -161,10 +161,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         print(f"sharding {config.seeds} seeds over {sharding.describe(mesh)}"
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
-    trainer = make_train(config, batched, agent, mesh)
-    early = config.early_config()
-    early_trainer = None if early is None else make_train(early, make_env(early)[1], agent, mesh)
-    trainer_at = lambda steps: early_trainer if steps < config.early_steps else trainer  # the layout from `steps`
+    trainers = {config: make_train(config, batched, agent, mesh)}  # one per layout (TrainConfig.layout_at)
+    if (early := config.early_config()) is not None:
+        trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
+    trainer_at = lambda steps: trainers[config.layout_at(steps)]
     evaluate = sharding.data_parallel(
         with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
     host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
