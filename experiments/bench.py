@@ -360,6 +360,8 @@ def main(argv=None):
     ap.add_argument("--replay-rows", type=int, default=100_000, help="random transitions in the update benches")
     ap.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS,
                     help="matmul precisions for jsnn's 5-seed update (1 seed: the first)")
+    ap.add_argument("--neuron-kernels", nargs="+", default=["scan", "pallas"], choices=["scan", "pallas"],
+                    help="jsnn.neurons.KERNELS to time the jsnn update with (pallas: fused kernels, GPU)")
     ap.add_argument("--norse-layouts", nargs="+", default=["layer", "step"], choices=["layer", "step"])
     ap.add_argument("--compile-modes", nargs="*", default=["default"],
                     help="torch.compile modes for the Norse update (layer layout); none to skip")
@@ -378,6 +380,7 @@ def main(argv=None):
         args.envs_per_seed, args.train_chunk_steps, args.train_chunks = 4, 40, 1
         args.update_scan, args.repeats, args.replay_rows = 2, 3, 1000
         args.precisions, args.compile_modes, args.norse_layouts = ["default"], [], ["layer"]
+        args.neuron_kernels = args.neuron_kernels[:1]
         args.sb3_steps, args.sb3_learning_starts, sb3_buffer = 100, 50, 10_000
         args.matmul_n, args.mjx_steps = 256, 10
         train_extra = ["actor_hidden=[16,16]", "critic_hidden=[16,16]", "critic_state_hidden=16", "t_sim=4",
@@ -454,12 +457,14 @@ def main(argv=None):
     if "update" in skip:
         rows.append(["jsnn `Trainer.update`", "-", "-", "-", "skipped (--skip)", "-"])
     else:
-        cases = [(1, args.precisions[0])] + [(args.seeds, p) for p in args.precisions]
-        for seeds, prec in cases:
-            cfg = update_config(args.quick, seeds)
+        cases = [(1, args.precisions[0], k) for k in args.neuron_kernels]
+        cases += [(args.seeds, p, k) for p in args.precisions for k in args.neuron_kernels]
+        for seeds, prec, kernel in cases:
+            cfg = update_config(args.quick, seeds).replace(neuron_kernel=kernel)
             r, err = _try(time_jsnn_update, cfg, seeds, args.update_scan, args.repeats, args.replay_rows, prec)
-            jsnn_upd[(seeds, prec)] = r
-            label = f"jsnn `Trainer.update`, jit, scan of {args.update_scan}" + (", vmap" if seeds > 1 else "")
+            jsnn_upd[(seeds, prec, kernel)] = r
+            label = (f"jsnn `Trainer.update`, jit, scan of {args.update_scan}" + (", vmap" if seeds > 1 else "")
+                     + f", neuron kernel {kernel}")
             if r is None:
                 rows.append([label, prec, seeds, "-", err, "-"])
             else:
@@ -469,8 +474,10 @@ def main(argv=None):
     rep.table(["implementation", "matmul precision", "seeds", "ms per update (all seeds)", "device / note",
                "compile or first call s"], rows)
     fp = args.precisions[0]
-    results["jsnn_1"] = (jsnn_upd.get((1, fp)) or {}).get("ms")
-    results["jsnn_S"] = {p: (jsnn_upd.get((args.seeds, p)) or {}).get("ms") for p in args.precisions}
+    fastest = lambda seeds, p: min((r["ms"] for (s, q, _), r in jsnn_upd.items() if (s, q) == (seeds, p) and r),
+                                   default=None)  # over the neuron kernels
+    results["jsnn_1"] = fastest(1, fp)
+    results["jsnn_S"] = {p: fastest(args.seeds, p) for p in args.precisions}
     for name in ("eager", "compiled"):
         peer_ms, ours = results[f"norse_{name}_ms"], results["jsnn_S"].get(fp)
         if peer_ms and ours:

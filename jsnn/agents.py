@@ -140,9 +140,10 @@ def make_agent(config: TrainConfig, action_size: int, bounds: tuple[Any, Any] | 
     unroll = True if config.scan_unroll == 0 else config.scan_unroll
     gain = config.init_gain
     return Agent(
-        actor=SpikingActor(action_size, tuple(config.actor_hidden), lif=lif, unroll=unroll, weight_gain=gain),
+        actor=SpikingActor(action_size, tuple(config.actor_hidden), lif=lif, unroll=unroll, weight_gain=gain,
+                           kernel=config.neuron_kernel),
         critic=SpikingCritic(config.critic_state_hidden, tuple(config.critic_hidden[1:]), lif=lif, unroll=unroll,
-                             weight_gain=gain),
+                             weight_gain=gain, kernel=config.neuron_kernel),
         action_size=action_size,
         spiking=True,
         encoder=encoder,

@@ -84,6 +84,9 @@ class TrainConfig:
     encoder_rescale: str = "per_channel"
     init_gain: float = 1.0  # multiplies the PyTorch-default initial weights of the spiking networks
     scan_unroll: int = 0  # lax.scan unroll of the T-step neuron recurrence; 0 = fully unrolled (fastest on GPU)
+    # how the LIF / LI recurrences run (jsnn.neurons.KERNELS): "scan" (lax.scan of the step functions) or "pallas"
+    # (one fused kernel per layer and direction, jsnn.neuron_kernels; same numbers to float rounding)
+    neuron_kernel: str = "scan"
     # float32 matmul precision of the learner and evaluator (MATMUL_PRECISIONS; no effect on CPUs): "default" lets
     # a GPU use TF32; "float32" matches PyTorch's default numerics
     matmul_precision: str = "default"
@@ -232,9 +235,11 @@ def validate(cfg: TrainConfig) -> None:
     need(all(h >= 1 for h in cfg.actor_hidden) and cfg.actor_hidden, "actor_hidden", "must be a non-empty list of positive ints")
     need(all(h >= 1 for h in cfg.critic_hidden) and cfg.critic_hidden, "critic_hidden", "must be a non-empty list of positive ints")
     need(cfg.encoder_rescale in ("per_channel", "shared"), "encoder_rescale", "must be 'per_channel' or 'shared'")
+    from jsnn.neurons import KERNELS
     from jsnn.surrogates import SURROGATES
 
     need(cfg.surrogate in SURROGATES, "surrogate", f"must be one of {sorted(SURROGATES)}")
+    need(cfg.neuron_kernel in KERNELS, "neuron_kernel", f"must be one of {list(KERNELS)}")
 
 
 def from_dict(values: Mapping[str, Any]) -> TrainConfig:

@@ -81,11 +81,12 @@ class LIFLayer(nn.Module):
     lif: LIFParameters = LIFParameters()
     unroll: int | bool = True
     weight_gain: float = 1.0
+    kernel: str = "scan"  # jsnn.neurons.KERNELS
 
     @nn.compact
     def __call__(self, x: Array | tuple[Array, ...]) -> Array:
         current = TorchDense(self.features, self.weight_gain)(x)  # one matmul (per input part) for all T steps
-        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll)
+        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll, kernel=self.kernel)
         self.sow("diagnostics", "rate", jnp.mean(spikes))
         self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
         return spikes
@@ -98,10 +99,11 @@ class LILayer(nn.Module):
     li: LIParameters = LIParameters()
     unroll: int | bool = True
     weight_gain: float = 1.0
+    kernel: str = "scan"
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
-        return li_scan(TorchDense(self.features, self.weight_gain)(x), self.li, unroll=self.unroll)
+        return li_scan(TorchDense(self.features, self.weight_gain)(x), self.li, unroll=self.unroll, kernel=self.kernel)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,13 +139,14 @@ class SpikingActor(nn.Module):
     li: LIParameters = LIParameters()
     unroll: int | bool = True
     weight_gain: float = 1.0
+    kernel: str = "scan"  # how the neuron recurrences run (jsnn.neurons.KERNELS)
 
     @nn.compact
     def __call__(self, spikes: Array) -> tuple[Array, Array]:
         x = spikes
         for features in self.hidden:
-            x = LIFLayer(features, self.lif, self.unroll, self.weight_gain)(x)
-        content = LILayer(self.action_size, self.li, self.unroll, self.weight_gain)(x)
+            x = LIFLayer(features, self.lif, self.unroll, self.weight_gain, self.kernel)(x)
+        content = LILayer(self.action_size, self.li, self.unroll, self.weight_gain, self.kernel)(x)
         return action_from_content(content), content
 
 
@@ -166,16 +169,17 @@ class SpikingCritic(nn.Module):
     li: LIParameters = LIParameters()
     unroll: int | bool = True
     weight_gain: float = 1.0
+    kernel: str = "scan"
 
     @nn.compact
     def __call__(self, spikes: Array, content: Array) -> Array:
-        g = self.weight_gain
-        s = LIFLayer(self.state_hidden, self.lif, self.unroll, g, name="state_branch")(spikes)
-        a = LIFLayer(content.shape[-1], self.lif, self.unroll, g, name="action_branch")(content)
+        g, k = self.weight_gain, self.kernel
+        s = LIFLayer(self.state_hidden, self.lif, self.unroll, g, k, name="state_branch")(spikes)
+        a = LIFLayer(content.shape[-1], self.lif, self.unroll, g, k, name="action_branch")(content)
         x = (s, a)  # joined without a concatenated copy (see _Dense)
         for features in self.hidden:
-            x = LIFLayer(features, self.lif, self.unroll, g)(x)
-        voltages = LILayer(1, self.li, self.unroll, g)(x)
+            x = LIFLayer(features, self.lif, self.unroll, g, k)(x)
+        voltages = LILayer(1, self.li, self.unroll, g, k)(x)
         return jnp.mean(voltages, axis=0)[..., 0]
 
 

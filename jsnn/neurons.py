@@ -126,12 +126,22 @@ def _check_time_major(x: Array, who: str) -> None:
         raise ValueError(f"{who}: input must be time-major [T, ..., n] with T >= 1, got shape {x.shape}")
 
 
+KERNELS = ("scan", "pallas")  # how lif_scan / li_scan run the T-step recurrence
+
+
+def _use_pallas(kernel: str) -> bool:
+    if kernel not in KERNELS:
+        raise ValueError(f"unknown neuron kernel {kernel!r}; known: {KERNELS}")
+    return kernel == "pallas"
+
+
 def lif_scan(
     x: Array,
     params: LIFParameters = LIFParameters(),
     *,
     return_voltages: bool = False,
     unroll: int | bool = True,
+    kernel: str = "scan",
 ) -> Array | tuple[Array, Array]:
     """Simulate a LIF layer for T steps from zero state (E1-E5) with `lax.scan`.
 
@@ -141,11 +151,18 @@ def lif_scan(
       return_voltages: also return the pre-reset membrane voltages v' of E1 (what the threshold of E3 and
         the surrogate of E6 see), for diagnostics and plots.
       unroll: passed to `lax.scan` (True unrolls all T steps, the fastest setting measured).
+      kernel: "scan" (`lax.scan` of `lif_step`) or "pallas" (the same recurrence as one fused kernel per
+        direction, jsnn.neuron_kernels; needs concrete `params`).
 
     Returns:
       spikes z of shape [T, ..., n] (and the voltages of the same shape if `return_voltages`).
     """
     _check_time_major(x, "lif_scan")
+    if _use_pallas(kernel):
+        from jsnn.neuron_kernels import constants, fused_recurrence
+
+        spikes, voltages = (o.astype(x.dtype) for o in fused_recurrence(x, constants(params, spiking=True)))
+        return (spikes, voltages) if return_voltages else spikes
 
     def step(state, x_t):
         state, z, v_pre = lif_step(state, x_t, params)
@@ -155,9 +172,15 @@ def lif_scan(
     return (spikes, voltages) if return_voltages else spikes
 
 
-def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bool = True) -> Array:
-    """Simulate a leaky-integrate layer for T steps from zero state (E1, E2, E5); returns voltages [T, ..., n]."""
+def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bool = True,
+            kernel: str = "scan") -> Array:
+    """Simulate a leaky-integrate layer for T steps from zero state (E1, E2, E5); returns voltages [T, ..., n].
+    `unroll` and `kernel` as in `lif_scan`."""
     _check_time_major(x, "li_scan")
+    if _use_pallas(kernel):
+        from jsnn.neuron_kernels import constants, fused_recurrence
+
+        return fused_recurrence(x, constants(params, spiking=False))[0].astype(x.dtype)
 
     def step(state, x_t):
         state = li_step(state, x_t, params)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import math
 import pathlib
@@ -119,6 +120,25 @@ def check_minutes(name: str, value: float | None) -> None:
         raise ValueError(f"{name} must be a finite number >= 0, got {value}")
 
 
+@functools.lru_cache(maxsize=4)
+def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> tuple[dict[TrainConfig, Any], Any]:
+    """The learner of each layout (TrainConfig.layout_at: the main config, and the early one if any) and the
+    batched evaluator of `config` with encoder `bounds_key` ((s_min, s_max) as tuples; None for DDPG).
+
+    Memoised: a second train_run of the same config in one process (a resume, a notebook cell run again) reuses
+    the jitted programs instead of tracing MJX again (seconds per program). They are pure functions of these
+    arguments, so sharing them changes no number."""
+    bounds = None if bounds_key is None else tuple(np.asarray(b, np.float32) for b in bounds_key)
+    env, batched = make_env(config)
+    agent = make_agent(config, env.action_size, bounds)
+    trainers = {config: make_train(config, batched, agent, mesh)}
+    if (early := config.early_config()) is not None:
+        trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
+    evaluate = sharding.data_parallel(
+        with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
+    return trainers, evaluate
+
+
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
               resume: bool = False, force: bool = False, max_minutes: float | None = None,
               checkpoint_minutes: float | None = 5.0, progress: bool = True, tensorboard: bool = True,
@@ -153,20 +173,15 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     if config.algo == "fsddpg":
         save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
 
-    env, batched = make_env(config)
-    agent = make_agent(config, env.action_size, bounds)
     mesh = sharding.data_mesh(shard)
     seeds_padded = sharding.padded_size(config.seeds, mesh)
     if mesh is not None:
         print(f"sharding {config.seeds} seeds over {sharding.describe(mesh)}"
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
-    trainers = {config: make_train(config, batched, agent, mesh)}  # one per layout (TrainConfig.layout_at)
-    if (early := config.early_config()) is not None:
-        trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
+    bounds_key = None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
+    trainers, evaluate = _programs(config, bounds_key, mesh)
     trainer_at = lambda steps: trainers[config.layout_at(steps)]
-    evaluate = sharding.data_parallel(
-        with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
     host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
     ckpt = CheckpointDir(out)
     root_key = jax.random.PRNGKey(config.seed)

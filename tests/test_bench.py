@@ -57,7 +57,8 @@ def test_quick_prints_tables(quick_output):
     assert re.search(r"\d{4}-\d{2}-\d{2}", text.splitlines()[0])  # the date
     for heading in ("## 1. One FS-DDPG update", "## 2. Training env-steps/s", "## 3. Ceilings", "## 4. Goals"):
         assert heading in text
-    one, five = _row(text, "jsnn `Trainer.update`, jit, scan of 2 |"), _row(text, "jsnn `Trainer.update`, jit, scan of 2, vmap")
+    one = _row(text, "jsnn `Trainer.update`, jit, scan of 2, neuron kernel scan |")
+    five = _row(text, "jsnn `Trainer.update`, jit, scan of 2, vmap, neuron kernel scan |")
     assert one[2] == "1" and five[2] == "5"
     assert _is_number(one[3]) and _is_number(five[3])
     assert "skipped (--skip)" in _row(text, "jsnn DDPG / FS-DDPG training")

@@ -87,48 +87,42 @@ def _pendulum_config(**kw):
     return config_lib.from_dict(values)
 
 
-def test_resume_gives_the_same_numbers_as_an_uninterrupted_run(tmp_path):
-    cfg = _pendulum_config()
+def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path):
+    """A run paused inside the early phase (TrainConfig.early_config: the first 2000 steps at 2 envs per seed,
+    then 4) resumes in its layout; paused again right after the switch, it resumes in the main layout; the
+    result equals the uninterrupted run's. Also: the checkpoint cadence, run-directory safety, finalize."""
+    cfg = _pendulum_config(early_steps=2000, early_envs_per_seed=2)
+    with pytest.raises(RunDirError, match="nothing to resume"):
+        train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
     # the full run checkpoints only after its first group and at the end (checkpoint_minutes not reached)
     full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False, checkpoint_minutes=1e6)
     steps_saved = sorted(d.name for d in (tmp_path / "full" / "checkpoints").glob("step_*"))
     assert steps_saved == ["step_000001000", "step_000003000"]
-    part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
-    assert not part.finished and part.steps == cfg.eval_every
-    # a paused run already leaves each seed's best model beside its metrics (written after every group)
-    assert all((tmp_path / "part" / "best" / f"seed_{s}").is_dir() for s in range(cfg.seeds))
-    assert not list((tmp_path / "part" / "best").glob("*.saving"))
-    with pytest.raises(RunDirError, match="--resume"):
-        train_run(cfg, tmp_path / "part", progress=False, tensorboard=False)
-    resumed = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, resume=True)
-    assert resumed.finished
-    np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
     rows_full = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
-    rows_part = list(csv.DictReader((tmp_path / "part" / "metrics.csv").open()))
-    assert len(rows_full) == len(rows_part)
-    for a, b in zip(rows_full, rows_part):
-        for k in ("step", "seed", "eval_return_mean", "critic_loss", "actor_loss", "q_mean"):
-            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
-    _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
-
-
-def test_early_phase_switches_layout_and_resumes_across_the_switch(tmp_path):
-    """early_steps: the first 2000 steps at 2 envs per seed, then 4 (TrainConfig.early_config); a run paused inside
-    the early phase resumes in its layout, switches, and gives the uninterrupted run's numbers."""
-    cfg = _pendulum_config(early_steps=2000, early_envs_per_seed=2)
-    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False)
-    rows = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
     # vector steps that learned per chunk: (1000 - 400) / 2 in the first, 1000 / 2 in the second (early layout),
     # 1000 / 4 in the third
-    assert [float(r["learn_steps"]) for r in rows if r["seed"] == "0"] == [300.0, 500.0, 250.0]
-    part = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, max_minutes=0.0)
-    assert part.steps == 1000 and not part.finished  # checkpointed in the early layout
-    resumed = train_run(cfg, tmp_path / "part", progress=False, tensorboard=False, resume=True)
+    assert [float(r["learn_steps"]) for r in rows_full if r["seed"] == "0"] == [300.0, 500.0, 250.0]
+
+    part = tmp_path / "part"
+    paused = train_run(cfg, part, progress=False, tensorboard=False, max_minutes=0.0)
+    assert not paused.finished and paused.steps == cfg.eval_every  # checkpointed in the early layout
+    # a paused run already leaves each seed's best model beside its metrics (written after every group)
+    assert all((part / "best" / f"seed_{s}").is_dir() for s in range(cfg.seeds))
+    assert not list((part / "best").glob("*.saving"))
+    with pytest.raises(RunDirError, match="--resume"):
+        train_run(cfg, part, progress=False, tensorboard=False)
+    with pytest.raises(RunDirError, match="batch_size"):  # refused before anything compiles
+        train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
+    paused = train_run(cfg, part, progress=False, tensorboard=False, resume=True, max_minutes=0.0)
+    assert not paused.finished and paused.steps == 2000  # checkpointed after the switch: the main layout
+    resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
+    assert resumed.finished
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
-    rows_part = list(csv.DictReader((tmp_path / "part" / "metrics.csv").open()))
-    for a, b in zip(rows, rows_part, strict=True):
-        for k in ("eval_return_mean", "critic_loss", "q_mean", "learn_steps"):
+    rows_part = list(csv.DictReader((part / "metrics.csv").open()))
+    for a, b in zip(rows_full, rows_part, strict=True):
+        for k in ("step", "seed", "eval_return_mean", "critic_loss", "actor_loss", "q_mean", "learn_steps"):
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
+    _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
 
 
 def _check_finalize_equals_final_evaluation(run, final):
@@ -146,16 +140,6 @@ def _check_finalize_equals_final_evaluation(run, final):
     assert again["training_device"] == final["device"]
     assert json.loads((run / "final_eval.json").read_text())["returns"] == again["returns"]
     assert load_bounds(run)[0].shape == (4,)
-
-
-def test_run_directory_safety(tmp_path):
-    cfg = _pendulum_config()  # the resume test's config: its compiled programs come from the cache
-    with pytest.raises(RunDirError, match="nothing to resume"):
-        train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
-    train_run(cfg, tmp_path / "a", progress=False, tensorboard=False)
-    other = cfg.replace(batch_size=8)  # refused before anything compiles
-    with pytest.raises(RunDirError, match="batch_size"):
-        train_run(other, tmp_path / "a", progress=False, tensorboard=False)
 
 
 def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_path):

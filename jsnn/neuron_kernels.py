@@ -1,0 +1,156 @@
+"""Fused LIF and LI recurrences: one Pallas kernel per layer and direction (issue 7).
+
+`jsnn.neurons.lif_scan` / `li_scan` with `kernel="pallas"` land here. The equations are jsnn.neurons' (E1-E5,
+surrogate gradient E6, reset gradient per `LIFParameters.detach_reset`); only the schedule differs. An unrolled
+`lax.scan` of T steps becomes T (forward) and more (backward) small XLA kernels per layer; here each kernel
+instance holds a block of neurons in registers and walks the T steps itself, so a layer costs one launch forward
+and one backward. The backward is the reverse-time adjoint of the recurrence, written out (a custom_vjp), with
+lambda_v, lambda_i the cotangents of (v, i) after step t, starting from 0 after the last step:
+
+    x_bar_t   = lambda_i
+    z_bar     = Z_bar_t + lambda_v (v_reset - v'_t)               (the reset's term; 0 with detach_reset)
+    v'_bar    = V'_bar_t + lambda_v (1 - z_t) + z_bar g(v'_t - v_th)   (g: the surrogate of E6)
+    lambda_v <- v'_bar (1 - dt tau_mem_inv)                        (E1)
+    lambda_i <- v'_bar dt tau_mem_inv + lambda_i (1 - dt tau_syn_inv)   (E1, E2)
+
+and for LI the same without spike and reset (v'_bar = V_bar_t + lambda_v). Only the pre-reset voltages v' are
+kept from the forward pass (z = H(v' - v_th) is recomputed). `tests/test_neuron_kernels.py` checks values and
+gradients against autodiff of the scan.
+
+The kernels run compiled on GPUs (Pallas' Triton backend) and through Pallas' interpreter elsewhere (CPU: for
+tests; slower than the scan there). Neuron parameters must be concrete numbers (they are compile-time
+constants of the kernel).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jsnn.surrogates import surrogate_grad
+
+Array = jax.Array
+BLOCK = 512  # neurons per kernel instance (a power of 2, as Triton requires)
+
+
+class _Constants(NamedTuple):
+    """The compile-time constants of a kernel: neuron parameters as Python floats, plus flags."""
+
+    tau_syn_inv: float
+    tau_mem_inv: float
+    v_leak: float
+    dt: float
+    spiking: bool
+    v_th: float = 1.0
+    v_reset: float = 0.0
+    beta: float = 100.0
+    surrogate: str = "superspike"
+    detach_reset: bool = False
+    interpret: bool = False
+
+
+def constants(params, spiking: bool) -> _Constants:
+    """`_Constants` of LIFParameters (spiking) or LIParameters; a clear error for traced parameters."""
+    try:
+        common = dict(tau_syn_inv=float(params.tau_syn_inv), tau_mem_inv=float(params.tau_mem_inv),
+                      v_leak=float(params.v_leak), dt=float(params.dt))
+        extra = dict(v_th=float(params.v_th), v_reset=float(params.v_reset), beta=float(params.beta),
+                     surrogate=params.surrogate, detach_reset=bool(params.detach_reset)) if spiking else {}
+    except (TypeError, jax.errors.ConcretizationTypeError):
+        raise ValueError("kernel='pallas' needs concrete neuron parameters (they are compiled into the kernel);"
+                         " use kernel='scan' to trace or differentiate them") from None
+    return _Constants(spiking=spiking, interpret=jax.default_backend() != "gpu", **common, **extra)
+
+
+# ---------------------------------------------------------------------------------------------- kernels
+def _forward_kernel(x_ref, *out_refs, k: _Constants):
+    """x [T, BLOCK] -> (z, v') [T, BLOCK] for LIF, v' [T, BLOCK] for LI; E1-E5 in jsnn.neurons' order."""
+    steps = x_ref.shape[0]
+    v = jnp.zeros(x_ref.shape[1:], jnp.float32)
+    i = jnp.zeros_like(v)
+    for t in range(steps):  # T is static: unrolled inside the one kernel
+        v_new = v + k.dt * k.tau_mem_inv * ((k.v_leak - v) + i)  # E1 (old current)
+        i_new = i - k.dt * k.tau_syn_inv * i  # E2
+        if k.spiking:
+            z = (v_new - k.v_th > 0).astype(jnp.float32)  # E3
+            v = (1.0 - z) * v_new + z * k.v_reset  # E4
+            out_refs[0][t] = z
+            out_refs[1][t] = v_new
+        else:
+            v = v_new
+            out_refs[0][t] = v_new
+        i = i_new + x_ref[t]  # E5
+
+
+def _backward_kernel(v_ref, *refs, k: _Constants):
+    """(v' [T, BLOCK], cotangents of the outputs) -> x_bar [T, BLOCK]: the adjoint recurrence (module doc)."""
+    if k.spiking:
+        z_bar_ref, v_bar_ref, x_bar_ref = refs
+    else:
+        v_bar_ref, x_bar_ref = refs
+    steps = v_ref.shape[0]
+    lam_v = jnp.zeros(v_ref.shape[1:], jnp.float32)
+    lam_i = jnp.zeros_like(lam_v)
+    keep_v, keep_i, feed_i = 1.0 - k.dt * k.tau_mem_inv, 1.0 - k.dt * k.tau_syn_inv, k.dt * k.tau_mem_inv
+    for t in reversed(range(steps)):
+        x_bar_ref[t] = lam_i
+        if k.spiking:
+            v_new = v_ref[t]
+            z = (v_new - k.v_th > 0).astype(jnp.float32)
+            z_bar = z_bar_ref[t]
+            if not k.detach_reset:
+                z_bar = z_bar + lam_v * (k.v_reset - v_new)
+            v_bar = v_bar_ref[t] + lam_v * (1.0 - z) + z_bar * surrogate_grad(k.surrogate)(v_new - k.v_th, k.beta)
+        else:
+            v_bar = v_bar_ref[t] + lam_v
+        lam_v = v_bar * keep_v
+        lam_i = v_bar * feed_i + lam_i * keep_i
+
+
+def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants) -> tuple[Array, ...]:
+    """Run `kernel` over [T, N] arrays in blocks of BLOCK neurons (N padded up to a multiple of BLOCK)."""
+    from jax.experimental import pallas as pl
+
+    steps, n = inputs[0].shape
+    block = min(BLOCK, max(16, pl.next_power_of_2(n)))
+    padded = pl.cdiv(n, block) * block
+    if padded != n:
+        inputs = tuple(jnp.pad(a, ((0, 0), (0, padded - n))) for a in inputs)
+    spec = pl.BlockSpec((steps, block), lambda j: (0, j))
+    outs = pl.pallas_call(
+        functools.partial(kernel, k=k),
+        out_shape=[jax.ShapeDtypeStruct((steps, padded), jnp.float32)] * num_outputs,
+        grid=(padded // block,),
+        in_specs=[spec] * len(inputs),
+        out_specs=[spec] * num_outputs,
+        interpret=k.interpret,
+    )(*inputs)
+    return tuple(o[:, :n] for o in outs) if padded != n else tuple(outs)
+
+
+# ---------------------------------------------------------------------------------------------- custom_vjp
+@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
+def _fused(x: Array, k: _Constants) -> tuple[Array, ...]:
+    return _call(_forward_kernel, (x,), 2 if k.spiking else 1, k)
+
+
+def _fused_fwd(x, k):
+    outs = _fused(x, k)
+    return outs, outs[-1]  # the pre-reset voltages v' (LIF) / voltages (LI)
+
+
+def _fused_bwd(k, v, cotangents):
+    return _call(_backward_kernel, (v, *cotangents), 1, k)
+
+
+_fused.defvjp(_fused_fwd, _fused_bwd)
+
+
+def fused_recurrence(x: Array, k: _Constants) -> tuple[Array, ...]:
+    """x [T, ..., n] -> (spikes, pre-reset voltages) for LIF, (voltages,) for LI, each [T, ..., n] (float32)."""
+    shape = x.shape
+    outs = _fused(jnp.asarray(x, jnp.float32).reshape(shape[0], -1), k)
+    return tuple(o.reshape(shape) for o in outs)

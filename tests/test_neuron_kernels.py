@@ -1,0 +1,95 @@
+"""The fused Pallas recurrences (jsnn.neuron_kernels, kernel="pallas") against the lax.scan of the step functions:
+values equal, gradients (autodiff of the scan vs the written-out adjoint) equal to float32 rounding. On CPU the
+kernels run in Pallas' interpreter, which executes the same kernel bodies that the GPU compiles."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jsnn.neurons import LIFParameters, LIParameters, li_scan, lif_scan
+
+
+def _inputs(shape, scale=40.0, seed=0):
+    return jax.random.normal(jax.random.PRNGKey(seed), shape) * scale
+
+
+@pytest.mark.parametrize("surrogate, detach_reset", [("superspike", False), ("superspike", True), ("arctan", False),
+                                                     ("triangle", False)])
+def test_lif_kernel_equals_scan_values_and_gradients(surrogate, detach_reset):
+    params = LIFParameters(surrogate=surrogate, detach_reset=detach_reset)
+    x = _inputs((12, 3, 37))  # 111 neurons: not a multiple of the block (padded inside)
+    w_z, w_v = _inputs(x.shape, 1.0, 1), _inputs(x.shape, 1.0, 2)
+
+    def run(x, kernel):
+        return lif_scan(x, params, return_voltages=True, unroll=1, kernel=kernel)
+
+    def loss(x, kernel):  # both outputs carry a cotangent, as the spikes and the diagnostics' voltages can
+        z, v = run(x, kernel)
+        return jnp.sum(z * w_z) + 0.1 * jnp.sum(v * w_v)
+
+    (z_s, v_s), (z_p, v_p) = run(x, "scan"), run(x, "pallas")
+    assert 0.05 < float(z_s.mean()) < 0.6  # the inputs make neurons spike, reset and stay silent
+    np.testing.assert_array_equal(np.asarray(z_p), np.asarray(z_s))
+    np.testing.assert_allclose(np.asarray(v_p), np.asarray(v_s), rtol=0, atol=1e-5)
+    g_s, g_p = jax.grad(loss)(x, "scan"), jax.grad(loss)(x, "pallas")
+    assert float(jnp.abs(g_s).max()) > 1e-2
+    np.testing.assert_allclose(np.asarray(g_p), np.asarray(g_s), rtol=1e-4, atol=1e-6)
+
+
+def test_li_kernel_equals_scan_values_and_gradients():
+    params = LIParameters(tau_syn_inv=150.0, tau_mem_inv=80.0, v_leak=0.1)
+    x = _inputs((9, 5, 3))
+    w = _inputs(x.shape, 1.0, 3)
+    loss = lambda x, kernel: jnp.sum(li_scan(x, params, unroll=1, kernel=kernel) * w)
+    np.testing.assert_allclose(np.asarray(li_scan(x, params, kernel="pallas")), np.asarray(li_scan(x, params)),
+                               rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(jax.grad(loss)(x, "pallas")), np.asarray(jax.grad(loss)(x, "scan")),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_kernel_under_vmap_and_jit_matches_each_seed():
+    x = jnp.stack([_inputs((10, 4, 20), seed=s) for s in range(3)])
+    fused = jax.jit(jax.vmap(lambda x: lif_scan(x, LIFParameters(), kernel="pallas")))(x)
+    for s in range(3):
+        np.testing.assert_array_equal(np.asarray(fused[s]), np.asarray(lif_scan(x[s], LIFParameters(), unroll=1)))
+
+
+def test_spiking_networks_with_the_kernel_give_the_scans_gradients():
+    from jsnn import config as config_lib
+    from jsnn.agents import make_agent
+
+    cfg = config_lib.load("fsddpg", "hopper", overrides=["actor_hidden=[24,24]", "critic_state_hidden=24",
+                                                          "critic_hidden=[24,24]", "t_sim=8", "scan_unroll=1",
+                                                          "init_gain=3.0"])
+    bounds = (np.full(11, -2.0, np.float32), np.full(11, 2.0, np.float32))
+    agents = {k: make_agent(cfg.replace(neuron_kernel=k), 3, bounds) for k in ("scan", "pallas")}
+    actor, critic = agents["scan"].init(jax.random.PRNGKey(0), 11)
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (6, 11), minval=-2.0, maxval=2.0)
+
+    def q_of_actor(actor_params, agent):  # E17's path: the critic's value of the actor's action content
+        spikes = agent._state_input(obs)
+        _, content = agent.actor.apply({"params": actor_params}, spikes)
+        return jnp.sum(agent.critic.apply({"params": critic}, spikes, content))
+
+    values, grads = {}, {}
+    for k, agent in agents.items():
+        values[k], grads[k] = jax.value_and_grad(q_of_actor)(actor, agent)
+    np.testing.assert_allclose(float(values["pallas"]), float(values["scan"]), rtol=1e-5)
+    flat_s, flat_p = (jnp.concatenate([g.ravel() for g in jax.tree.leaves(grads[k])]) for k in ("scan", "pallas"))
+    assert float(jnp.abs(flat_s).max()) > 0
+    np.testing.assert_allclose(np.asarray(flat_p), np.asarray(flat_s), rtol=1e-4, atol=1e-6 * float(jnp.abs(flat_s).max()))
+
+
+def test_kernel_errors_are_clear():
+    x = _inputs((4, 8))
+    with pytest.raises(ValueError, match="unknown neuron kernel 'cuda'"):
+        lif_scan(x, kernel="cuda")
+    with pytest.raises(ValueError, match="concrete neuron parameters"):
+        jax.jit(lambda tau: lif_scan(x, LIFParameters(tau_mem_inv=tau), kernel="pallas"))(100.0)
+    from jsnn import config as config_lib
+
+    with pytest.raises(config_lib.ConfigError, match="neuron_kernel"):
+        config_lib.load("fsddpg", "hopper", overrides=["neuron_kernel=triton"])
