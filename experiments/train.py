@@ -5,7 +5,8 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 `envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
 update per environment step, 40x fewer sequential environment steps), after an early phase at 8 that ends ~9k
 steps after learning starts (`early_steps`, `early_envs_per_seed`; Hopper 10k, HalfCheetah 20k), and 25
-snapshots are evaluated per batched rollout (`eval_group`, 10 on a CPU); on a CPU envs_per_seed defaults to 1.
+snapshots are evaluated per batched rollout (`eval_group`, 10 on a CPU), and the spiking neurons run as fused
+Pallas kernels (`neuron_kernel=pallas`; "scan" on a CPU); on a CPU envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ GPU_EARLY_LEARNING_STEPS, GPU_EARLY_ENVS_PER_SEED = 9_000, 8
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
 GPU_EVAL_GROUP = 25
+# the spiking layers' recurrences as fused Pallas kernels on a GPU (jsnn.neuron_kernels; same numbers as the scan
+# to float rounding): an FS-DDPG update of 5 seeds 2.34 -> 1.73 ms on an H100 (BENCHMARKS.md); no effect on DDPG
+GPU_NEURON_KERNEL = "pallas"
 
 
 def parse_args(argv=None):
@@ -81,6 +85,8 @@ def build_config(args):
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
     if on_gpu and "eval_group" not in explicit:
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
+    if on_gpu and "neuron_kernel" not in explicit:
+        overrides.append(f"neuron_kernel={GPU_NEURON_KERNEL}")
     env = args.env.lower()
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())
@@ -133,7 +139,8 @@ def main(argv=None) -> int:
     print(f"training {config.algo} on {config.env}: {config.seeds} seeds x {config.total_steps} steps, "
           f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step"
           + (f" (the first {config.early_steps} steps: {config.early_envs_per_seed} envs/seed)"
-             if config.early_steps else "") + f" -> {out}")
+             if config.early_steps else "")
+          + (f", neuron kernel {config.neuron_kernel}" if config.algo == "fsddpg" else "") + f" -> {out}")
     try:
         result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
                            max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,

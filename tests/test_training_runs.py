@@ -200,6 +200,8 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
     gpu = build()
     assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (40, 40, 10000, 8)
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
+    assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas")
+    assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
     assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
     cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
     assert cheetah.learning_starts == 10000 and cheetah.early_steps == 20000  # ~9k steps of learning at 8 envs
