@@ -25,9 +25,6 @@ GPU_EARLY_LEARNING_STEPS, GPU_EARLY_ENVS_PER_SEED = 9_000, 8
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
 GPU_EVAL_GROUP = 25
-# the spiking layers' recurrences as fused Pallas kernels on a GPU (jsnn.neuron_kernels; same numbers as the scan
-# to float rounding): an FS-DDPG update of 5 seeds 2.34 -> 1.73 ms on an H100 (BENCHMARKS.md); no effect on DDPG
-GPU_NEURON_KERNEL = "pallas"
 
 
 def parse_args(argv=None):
@@ -67,6 +64,7 @@ def build_config(args):
     import jax
 
     from jsnn import config as config_lib
+    from jsnn.neurons import host_kernel
 
     overrides = []
     if args.quick:
@@ -85,8 +83,8 @@ def build_config(args):
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
     if on_gpu and "eval_group" not in explicit:
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
-    if on_gpu and "neuron_kernel" not in explicit:
-        overrides.append(f"neuron_kernel={GPU_NEURON_KERNEL}")
+    if "neuron_kernel" not in explicit:  # fused Pallas kernels on a GPU: an FS-DDPG update of 5 seeds 2.34 -> 1.73
+        overrides.append(f"neuron_kernel={host_kernel()}")  # ms on an H100 (BENCHMARKS.md); no effect on DDPG
     env = args.env.lower()
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())

@@ -34,6 +34,7 @@ import numpy as np
 
 from jsnn import config as config_lib
 from jsnn.agents import Agent, make_agent
+from jsnn.neurons import host_kernel
 from jsnn.checkpoint import CheckpointError, restore_pytree
 from jsnn.config import TrainConfig
 
@@ -196,7 +197,8 @@ def load_models(path: str | pathlib.Path) -> TrainedModels:
     path = resolve_model_path(path)
     if not path.is_dir():
         raise ModelLoadError(f"{path} is not a directory (pass a run directory or models/<robot>-<agent>)")
-    config = read_config(path)
+    # the neuron kernel is a schedule, not part of the model: run whichever is fast here (jsnn.neurons.host_kernel)
+    config = read_config(path).replace(neuron_kernel=host_kernel())
     bounds = read_bounds(path, required=config.algo == "fsddpg")
     seeds = seed_dirs(path)
     obs_size, action_size = _obs_action_sizes(config)

@@ -129,6 +129,12 @@ def _check_time_major(x: Array, who: str) -> None:
 KERNELS = ("scan", "pallas")  # how lif_scan / li_scan run the T-step recurrence
 
 
+def host_kernel() -> str:
+    """The faster kernel on this machine's default backend: "pallas" on a GPU (compiled by Triton), "scan" elsewhere
+    (Pallas only interprets there). Both give the same numbers to float rounding."""
+    return "pallas" if jax.default_backend() == "gpu" else "scan"
+
+
 def _use_pallas(kernel: str) -> bool:
     if kernel not in KERNELS:
         raise ValueError(f"unknown neuron kernel {kernel!r}; known: {KERNELS}")

@@ -8,6 +8,7 @@ randomly initialised and falls within ~10 steps.
 
 import json
 import pathlib
+import shutil
 import sys
 
 import jax
@@ -120,9 +121,15 @@ def test_load_round_trip_ddpg(ddpg_run, ddpg_models):
         m.actor_params_of(2)
 
 
-def test_load_round_trip_fsddpg(fsddpg_run, fsddpg_models):
+def test_load_round_trip_fsddpg(fsddpg_run, fsddpg_models, tmp_path):
     m = fsddpg_models
     assert m.agent.spiking and m.algo == "fsddpg" and m.agent.encoder.t_sim == 8
+    # a model trained with the GPU's fused kernels loads with this machine's (the same numbers: a schedule)
+    gpu_trained = tmp_path / "gpu-trained"
+    shutil.copytree(fsddpg_run[0], gpu_trained)
+    cfg = json.loads((gpu_trained / "config.json").read_text())
+    (gpu_trained / "config.json").write_text(json.dumps({**cfg, "neuron_kernel": "pallas"}))
+    assert load_models(gpu_trained).config.neuron_kernel == "scan" == m.config.neuron_kernel
     _assert_params_equal(m.actor_params, fsddpg_run[1])
     np.testing.assert_array_equal(m.bounds["s_min"], BOUNDS[0])
     np.testing.assert_array_equal(np.asarray(m.agent.bounds[1]), BOUNDS[1])
