@@ -193,10 +193,12 @@ def _base_state(cfg, replay_rows: int):
     return trainer, jax.tree.map(jnp.copy, state)
 
 
-def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None):
+def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None,
+                     with_hlo: bool = False):
     """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds.
     Every seed starts from the same parameters (the work per update does not depend on their values) and
-    samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite."""
+    samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite (and the
+    optimised HLO text under "hlo" if `with_hlo`)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -227,7 +229,8 @@ def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int,
         jax.block_until_ready(loss)
         samples.append(time.perf_counter() - t0)
     return {"ms": 1e3 * statistics.median(samples) / scan, "compile_s": compile_s,
-            "finite": bool(np.all(np.isfinite(np.asarray(loss)))), "seeds": seeds, "precision": precision or "default"}
+            "finite": bool(np.all(np.isfinite(np.asarray(loss)))), "seeds": seeds, "precision": precision or "default",
+            **({"hlo": compiled.as_text()} if with_hlo else {})}
 
 
 def xla_update_flops(cfg, replay_rows: int = 1000) -> dict[str, float | None]:

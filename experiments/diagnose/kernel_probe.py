@@ -2,12 +2,17 @@
 row as soon as it is measured (a short GPU check of jsnn.neuron_kernels before a full experiments/bench.py run):
 
     python experiments/diagnose/kernel_probe.py [--kernels pallas scan] [--seeds 5] [--scan 20] [--repeats 3]
+        [--hlo-out DIR]
+
+The op counts of the optimised program are a proxy for kernel launches, which bound an update at these sizes.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import pathlib
+import re
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
@@ -21,21 +26,32 @@ def main(argv=None) -> int:
     p.add_argument("--scan", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--quick", action="store_true", help="tiny networks (CPU check of the script)")
+    p.add_argument("--hlo-out", default=None, help="also write each program's optimised HLO (gzip) into this folder")
     args = p.parse_args(argv)
     import jax
 
     from bench import time_jsnn_update, update_config
 
     print(f"{jax.devices()[0].device_kind}, JAX {jax.__version__}", flush=True)
-    print("| neuron kernel | seeds | ms per update (all seeds) | compile s | finite loss |", flush=True)
-    print("|---|---|---|---|---|", flush=True)
+    print("| neuron kernel | seeds | ms per update (all seeds) | compile s | finite loss | HLO ops in the program:"
+          " fusions / custom calls / while loops |", flush=True)
+    print("|---|---|---|---|---|---|", flush=True)
     for kernel in args.kernels:
         cfg = update_config(args.quick, args.seeds).replace(neuron_kernel=kernel)
         try:
-            r = time_jsnn_update(cfg, args.seeds, args.scan, args.repeats, 10_000 if args.quick else 100_000)
-            print(f"| {kernel} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} | {r['finite']} |", flush=True)
+            r = time_jsnn_update(cfg, args.seeds, args.scan, args.repeats, 10_000 if args.quick else 100_000,
+                                 with_hlo=True)
         except Exception as e:  # report and go on to the next kernel
-            print(f"| {kernel} | {args.seeds} | failed: {type(e).__name__}: {str(e)[:300]} | | |", flush=True)
+            print(f"| {kernel} | {args.seeds} | failed: {type(e).__name__}: {str(e)[:300]} | | | |", flush=True)
+            continue
+        counts = " / ".join(str(len(re.findall(pattern, r["hlo"])))
+                            for pattern in (r"\sfusion\(", r"\scustom-call\(", r"\swhile\("))
+        print(f"| {kernel} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} | {r['finite']} | {counts} |",
+              flush=True)
+        if args.hlo_out:
+            pathlib.Path(args.hlo_out).mkdir(parents=True, exist_ok=True)
+            with gzip.open(pathlib.Path(args.hlo_out) / f"update-{kernel}-{args.seeds}seeds.hlo.gz", "wt") as f:
+                f.write(r["hlo"])
     return 0
 
 
