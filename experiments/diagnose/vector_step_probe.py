@@ -1,11 +1,95 @@
-import sys, time; sys.path.insert(0, "."); import jax, jax.numpy as jnp, numpy as np
-from jsnn import config as C; from jsnn.agents import make_agent; from jsnn.run import make_env; from jsnn.train import make_train
-for algo in sys.argv[1:]:
-    cfg = C.load(algo, "hopper", overrides=["envs_per_seed=40"], preset=True)
-    env, b = make_env(cfg); n = env.observation_size
-    bd = (np.full(n, -1.0, np.float32), np.full(n, 1.0, np.float32)) if algo == "fsddpg" else None
-    tr = make_train(cfg, b, make_agent(cfg, env.action_size, bd))
-    st = tr.init_seeds(jax.random.split(jax.random.PRNGKey(0), 5))
-    f = jax.jit(jax.vmap(lambda s: jax.lax.scan(lambda s, _: (tr.vector_step(s)[0], None), s, None, length=50)[0]))
-    t = time.time(); st = f(st); jax.block_until_ready(st.steps); c = time.time() - t
-    t = time.time(); st = f(st); jax.block_until_ready(st.steps); print(algo, "vector step ms", (time.time() - t) / 50 * 1e3, "compile", c, flush=True)
+"""Where a training vector step's time goes: the whole `Trainer.vector_step` and its parts, timed alone.
+
+    python experiments/diagnose/vector_step_probe.py [--algos fsddpg ddpg] [--envs-per-seed 40] [--seeds 5]
+        [--steps 50] [--quick]
+
+Each part runs as a jitted lax.scan of --steps iterations over all seeds (vmapped), on the full-size preset of each
+agent (Hopper; FS-DDPG with placeholder bounds): the vector step (act, noise, MJX step, replay insertion), the
+acting alone (encoder + actor + exploration), the MJX step alone (zero actions) and the replay insertion alone.
+On an H100 an FS-DDPG training vector step cost ~60 ms beside its 40 updates, 3x DDPG's whole vector step
+(BENCHMARKS.md, session 6): this says which part.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algos", nargs="+", default=["fsddpg", "ddpg"])
+    p.add_argument("--envs-per-seed", type=int, default=40)
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--quick", action="store_true", help="tiny networks, InvertedPendulum (CPU check of the script)")
+    args = p.parse_args(argv)
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jsnn import config as config_lib
+    from jsnn.agents import make_agent
+    from jsnn.neurons import host_kernel
+    from jsnn.replay import Transition, replay_add
+    from jsnn.run import make_env
+    from jsnn.train import make_train
+
+    print(f"{jax.devices()[0].device_kind}, JAX {jax.__version__}; {args.seeds} seeds x {args.envs_per_seed} envs",
+          flush=True)
+    print("| agent | part | ms per vector step (all seeds) | compile s |\n|---|---|---|---|", flush=True)
+    for algo in args.algos:
+        extra = (["actor_hidden=[16,16]", "critic_hidden=[16,16]", "critic_state_hidden=16", "t_sim=4",
+                  "scan_unroll=1", "buffer_size=10000", "total_steps=10000", "env=inverted_pendulum"]
+                 if args.quick else [])
+        cfg = config_lib.load(algo, "hopper", overrides=[f"envs_per_seed={args.envs_per_seed}", f"seeds={args.seeds}",
+                                                         f"neuron_kernel={host_kernel()}"] + extra, preset=True)
+        env, batched = make_env(cfg)
+        n = env.observation_size
+        bounds = (np.full(n, -1.0, np.float32), np.full(n, 1.0, np.float32)) if algo == "fsddpg" else None
+        agent = make_agent(cfg, env.action_size, bounds)
+        trainer = make_train(cfg, batched, agent)
+        state = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(0), cfg.seeds))
+        # past learning_starts: the policy acts (not the uniform warm-up actions)
+        state = state.replace(steps=jnp.full_like(state.steps, cfg.learning_starts))
+        zeros = jnp.zeros((cfg.envs_per_seed, env.action_size))
+        rep = jnp.zeros((cfg.envs_per_seed,) + agent.representation_shape())
+        obs = jnp.zeros((cfg.envs_per_seed, n))
+        row = Transition(obs=obs, action=rep, reward=jnp.zeros(cfg.envs_per_seed), next_obs=obs,
+                         terminated=jnp.zeros(cfg.envs_per_seed))
+
+        def acting(s):
+            _, r = agent.act(s.actor, s.env_state.obs)
+            a, r = agent.explore(r, zeros)
+            return s.replace(key=jax.random.fold_in(s.key, jnp.sum(a).astype(jnp.int32)))
+
+        parts = {
+            "vector_step (all of it)": lambda s: trainer.vector_step(s)[0],
+            "acting (encoder + actor + explore)": acting,
+            "MJX step (zero actions)": lambda s: s.replace(env_state=batched.step(s.env_state, zeros)),
+            "replay insertion": lambda s: s.replace(replay=replay_add(s.replay, row)),
+        }
+        for name, part in parts.items():
+            fn = jax.jit(jax.vmap(lambda s: jax.lax.scan(lambda c, _: (part(c), None), s, None, length=args.steps)[0]))
+            try:
+                t0 = time.perf_counter()
+                compiled = fn.lower(state).compile()
+                compile_s = time.perf_counter() - t0
+                out = compiled(state)
+                jax.block_until_ready(out.steps)
+                t0 = time.perf_counter()
+                out = compiled(state)
+                jax.block_until_ready(out.steps)
+                ms = (time.perf_counter() - t0) / args.steps * 1e3
+                print(f"| {algo} | {name} | {ms:.2f} | {compile_s:.1f} |", flush=True)
+            except Exception as e:  # report and go on
+                print(f"| {algo} | {name} | failed: {type(e).__name__}: {str(e)[:200]} | |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
