@@ -34,9 +34,9 @@ import numpy as np
 
 from jsnn import config as config_lib
 from jsnn.agents import Agent, make_agent
-from jsnn.neurons import host_kernel
 from jsnn.checkpoint import CheckpointError, restore_pytree
 from jsnn.config import TrainConfig
+from jsnn.neurons import host_kernel
 
 Params = Any
 

@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jsnn.neuron_kernels import constants, fused_recurrence
 from jsnn.surrogates import SURROGATES, spike_fn, surrogate_grad, surrogate_peak
 
 Array = jax.Array
@@ -165,8 +166,6 @@ def lif_scan(
     """
     _check_time_major(x, "lif_scan")
     if _use_pallas(kernel):
-        from jsnn.neuron_kernels import constants, fused_recurrence
-
         spikes, voltages = (o.astype(x.dtype) for o in fused_recurrence(x, constants(params, spiking=True)))
         return (spikes, voltages) if return_voltages else spikes
 
@@ -184,8 +183,6 @@ def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bo
     `unroll` and `kernel` as in `lif_scan`."""
     _check_time_major(x, "li_scan")
     if _use_pallas(kernel):
-        from jsnn.neuron_kernels import constants, fused_recurrence
-
         return fused_recurrence(x, constants(params, spiking=False))[0].astype(x.dtype)
 
     def step(state, x_t):
