@@ -144,9 +144,17 @@ class Trainer:
         return state, metrics
 
     def learn(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """updates_per_step updates (`update`) in a lax.scan."""
+        """updates_per_step updates (`update`) in a lax.scan. Only the learned fields are carried through the
+        loop; replay, environments and noise are read-only there (closed over), so the compiled loop holds no
+        second copy of the replay."""
         keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
-        state, metrics = jax.lax.scan(self.update, state, keys)
+        replay = state.replay
+
+        def one_update(learner: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
+            return self.update_on_batch(learner, replay_sample(replay, key, self.config.batch_size))
+
+        learner, metrics = jax.lax.scan(one_update, state.replace(replay=None, env_state=None, noise=None), keys)
+        state = state.replace(**{f: getattr(learner, f) for f in _LEARNED_FIELDS})
         return state, jax.tree.map(jnp.mean, metrics)
 
     def chunk(self, state: TrainState, num_vector_steps: int) -> tuple[TrainState, dict[str, jax.Array]]:
