@@ -2,8 +2,7 @@
 row as soon as it is measured (a short GPU check of jsnn.neuron_kernels before a full experiments/bench.py run):
 
     python experiments/diagnose/kernel_probe.py [--kernels pallas scan] [--schedules sequential paired] [--seeds 5]
-        [--scan 20] [--repeats 3]
-        [--hlo-out DIR]
+        [--precisions default bfloat16] [--scan 20] [--repeats 3] [--hlo-out DIR]
 
 The op counts of the optimised program are a proxy for kernel launches, which bound an update at these sizes.
 """
@@ -25,6 +24,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--kernels", nargs="+", default=["pallas", "scan"])
     p.add_argument("--schedules", nargs="+", default=["sequential"], help="TrainConfig.update_schedule values")
+    p.add_argument("--precisions", nargs="+", default=["default"],
+                   help="matmul precisions (config.MATMUL_PRECISIONS): default (TF32 on a GPU), float32, bfloat16")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--scan", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
@@ -36,26 +37,26 @@ def main(argv=None) -> int:
     from bench import time_jsnn_update, update_config
 
     print(f"{jax.devices()[0].device_kind}, JAX {jax.__version__}", flush=True)
-    print("| neuron kernel | update schedule | seeds | ms per update (all seeds) | compile s | finite loss "
+    print("| neuron kernel | update schedule | matmul precision | seeds | ms per update (all seeds) | compile s | finite loss "
           "| HLO ops in the program:"
           " fusions / custom calls / while loops |", flush=True)
-    print("|---|---|---|---|---|---|---|", flush=True)
-    for kernel, schedule in itertools.product(args.kernels, args.schedules):
+    print("|---|---|---|---|---|---|---|---|", flush=True)
+    for kernel, schedule, precision in itertools.product(args.kernels, args.schedules, args.precisions):
         cfg = update_config(args.quick, args.seeds).replace(neuron_kernel=kernel, update_schedule=schedule)
         try:
             r = time_jsnn_update(cfg, args.seeds, args.scan, args.repeats, 10_000 if args.quick else 100_000,
-                                 with_hlo=True)
+                                 precision=precision, with_hlo=True)
         except Exception as e:  # report and go on to the next kernel
-            print(f"| {kernel} | {schedule} | {args.seeds} | failed: {type(e).__name__}: {str(e)[:300]} | | | |",
+            print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | failed: {type(e).__name__}: {str(e)[:300]} | | | |",
                   flush=True)
             continue
         counts = " / ".join(str(len(re.findall(pattern, r["hlo"])))
                             for pattern in (r"\sfusion\(", r"\scustom-call\(", r"\swhile\("))
-        print(f"| {kernel} | {schedule} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} | {r['finite']} "
+        print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} | {r['finite']} "
               f"| {counts} |", flush=True)
         if args.hlo_out:
             pathlib.Path(args.hlo_out).mkdir(parents=True, exist_ok=True)
-            name = f"update-{kernel}-{schedule}-{args.seeds}seeds.hlo.gz"
+            name = f"update-{kernel}-{schedule}-{precision}-{args.seeds}seeds.hlo.gz"
             with gzip.open(pathlib.Path(args.hlo_out) / name, "wt") as f:
                 f.write(r["hlo"])
     return 0
