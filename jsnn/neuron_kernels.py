@@ -85,12 +85,12 @@ def _forward_kernel(x_ref, *out_refs, k: _Constants):
         i = i_new + x_ref[t]  # E5
 
 
-def _backward_kernel(v_ref, *refs, k: _Constants):
-    """(v' [T, BLOCK], cotangents of the outputs) -> x_bar [T, BLOCK]: the adjoint recurrence (module doc)."""
+def _backward_kernel(v_ref, *refs, k: _Constants, with_v_bar: bool = True):
+    """(v' [T, BLOCK], cotangents of the outputs) -> x_bar [T, BLOCK]: the adjoint recurrence (module doc).
+    `with_v_bar=False`: the voltages' cotangent is zero (they fed nothing differentiated) and is not passed."""
     if k.spiking:
-        z_bar_ref, v_bar_ref, x_bar_ref = refs
-    else:
-        v_bar_ref, x_bar_ref = refs
+        z_bar_ref, *refs = refs
+    v_bar_ref, x_bar_ref = refs if with_v_bar else (None, refs[0])
     steps = v_ref.shape[0]
     lam_v = jnp.zeros(v_ref.shape[1:], jnp.float32)
     lam_i = jnp.zeros_like(lam_v)
@@ -103,9 +103,11 @@ def _backward_kernel(v_ref, *refs, k: _Constants):
             z_bar = z_bar_ref[t]
             if not k.detach_reset:
                 z_bar = z_bar + lam_v * (k.v_reset - v_new)
-            v_bar = v_bar_ref[t] + lam_v * (1.0 - z) + z_bar * surrogate_grad(k.surrogate)(v_new - k.v_th, k.beta)
+            v_bar = lam_v * (1.0 - z) + z_bar * surrogate_grad(k.surrogate)(v_new - k.v_th, k.beta)
         else:
-            v_bar = v_bar_ref[t] + lam_v
+            v_bar = lam_v
+        if with_v_bar:
+            v_bar = v_bar + v_bar_ref[t]
         lam_v = v_bar * keep_v
         lam_i = v_bar * feed_i + lam_i * keep_i
 
@@ -138,15 +140,25 @@ def _fused(x: Array, k: _Constants) -> tuple[Array, ...]:
 
 
 def _fused_fwd(x, k):
-    outs = _fused(x, k)
+    outs = _fused(x.value, k)
     return outs, outs[-1]  # the pre-reset voltages v' (LIF) / voltages (LI)
 
 
 def _fused_bwd(k, v, cotangents):
-    return _call(_backward_kernel, (v, *cotangents), 1, k)
+    """Symbolic zeros (jax.custom_vjp symbolic_zeros=True): a voltage cotangent that is zero (the usual case: the
+    voltages feed only metrics) is neither materialised nor read; a zero spike cotangent is materialised."""
+    *spike_bar, v_bar = cotangents
+    spike_bar = [jnp.zeros_like(v) if _is_zero(c) else c for c in spike_bar]
+    if _is_zero(v_bar):
+        return _call(functools.partial(_backward_kernel, with_v_bar=False), (v, *spike_bar), 1, k)
+    return _call(_backward_kernel, (v, *spike_bar, v_bar), 1, k)
 
 
-_fused.defvjp(_fused_fwd, _fused_bwd)
+def _is_zero(cotangent) -> bool:
+    return isinstance(cotangent, jax.custom_derivatives.SymbolicZero)
+
+
+_fused.defvjp(_fused_fwd, _fused_bwd, symbolic_zeros=True)
 
 
 def fused_recurrence(x: Array, k: _Constants) -> tuple[Array, ...]:

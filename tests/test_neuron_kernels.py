@@ -39,6 +39,22 @@ def test_lif_kernel_equals_scan_values_and_gradients(surrogate, detach_reset):
     np.testing.assert_allclose(np.asarray(g_p), np.asarray(g_s), rtol=1e-4, atol=1e-6)
 
 
+def test_lif_kernel_gradient_when_only_the_spikes_carry_a_cotangent():
+    """The voltages feed nothing differentiated (symbolic zero): the backward kernel that skips their cotangent."""
+    params = LIFParameters()
+    x = _inputs((12, 3, 37))
+    w_z = _inputs(x.shape, 1.0, 1)
+
+    def loss(x, kernel):
+        z, v = lif_scan(x, params, return_voltages=True, unroll=1, kernel=kernel)
+        return jnp.sum(z * w_z), jnp.mean(v)  # v only in the aux output
+
+    g_s, _ = jax.grad(loss, has_aux=True)(x, "scan")
+    g_p, _ = jax.grad(loss, has_aux=True)(x, "pallas")
+    assert float(jnp.abs(g_s).max()) > 1e-3  # a gradient that is not all zero
+    np.testing.assert_allclose(np.asarray(g_p), np.asarray(g_s), rtol=1e-4, atol=1e-6)
+
+
 def test_li_kernel_equals_scan_values_and_gradients():
     params = LIParameters(tau_syn_inv=150.0, tau_mem_inv=80.0, v_leak=0.1)
     x = _inputs((9, 5, 3))
