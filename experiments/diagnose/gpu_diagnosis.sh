@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# One GPU command that answers where FS-DDPG's training time goes (BENCHMARKS.md, sessions 6-8), each part under
-# its own time limit so one slow part cannot take the others down; everything goes to $OUT/diagnosis.txt.
+# One GPU command that answers where FS-DDPG's training time goes (BENCHMARKS.md, sessions 6-8), most important
+# part first, each under its own time limit so one slow part cannot take the others down; everything is also
+# written to $OUT/diagnosis.txt.
 #
 #   bash experiments/diagnose/gpu_diagnosis.sh          (after the device prefix that installs .whl/)
 set -uo pipefail
@@ -10,17 +11,18 @@ mkdir -p "$(dirname "$out")"
 part() { local limit=$1; shift; echo "=== $* (limit ${limit}s)" | tee -a "$out"; timeout "$limit" "$@" 2>&1 \
   | grep -v "^WARNING\|Failed to import\|warn(" | tee -a "$out"; }
 nvidia-smi --query-gpu=name,memory.used --format=csv,noheader | tee -a "$out"
-# 0. bytes an update moves (bandwidth floor), 1 and 5 seeds: compiled only
+# 1. bytes an update moves (bandwidth floor), 1 and 5 seeds: compiled only
 part 50 python3 experiments/diagnose/update_bytes.py --seeds 1 5
-# 1. update alone: 5 seeds (schedules, precision) and 1 seed (is the update latency- or memory-bound?)
+# 2. the update alone: 5 seeds (both schedules), then 1 seed (bandwidth-bound updates cost ~seeds x)
 part 80 python3 experiments/diagnose/kernel_probe.py --kernels pallas --schedules sequential paired --repeats 2
-part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas --precisions bfloat16 --repeats 2
 part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2
-# 2. the real chunk under the profiler: per-stream and per-kernel sums
-part 140 python3 experiments/diagnose/profile_chunk.py --chunk-steps 10 --top 25 --set neuron_kernel=pallas
-# 3. the real chunk, 1 seed, with and without CUDA graphs for loops
+# 3. the real chunk of 1 seed (does a one-seed run fit a lease?)
 part 80 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
   --chunk-steps 10 --chunks-only
+# 4. the real 5-seed chunk under the profiler: per-stream and per-kernel sums
+part 140 python3 experiments/diagnose/profile_chunk.py --chunk-steps 10 --top 25
+# 5. bfloat16 matmuls; CUDA graphs for the loops
+part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas --precisions bfloat16 --repeats 2
 XLA_FLAGS="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
 --xla_gpu_graph_min_graph_size=1" part 70 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg \
   --seeds 1 --chunk-buffers 0 --chunk-steps 10 --chunks-only
