@@ -269,12 +269,18 @@ def export_models(run_dir: str | pathlib.Path, dest: str | pathlib.Path | None =
 def _main(argv=None) -> int:
     import argparse
 
-    p = argparse.ArgumentParser(description="Ship a run's best models: python -m jsnn.models export RUN_DIR [DEST]")
+    p = argparse.ArgumentParser(description="Ship a run's best models: python -m jsnn.models export RUN_DIR [DEST]; "
+                                "join separately trained seeds: python -m jsnn.models merge RUN... --out DIR")
     sub = p.add_subparsers(dest="cmd", required=True)
     ex = sub.add_parser("export", help="copy config.json, bounds.npz and best/ into models/<robot>-<agent>/")
     ex.add_argument("run_dir")
     ex.add_argument("dest", nargs="?", help="default: models/<robot>-<agent> of the repository")
     ex.add_argument("--overwrite", action="store_true")
+    merge = sub.add_parser("merge", help="join finished runs of one protocol trained separately (e.g. one seed per "
+                                         "GPU lease) into one run directory (jsnn.run.merge_runs)")
+    merge.add_argument("run_dirs", nargs="+")
+    merge.add_argument("--out", required=True, help="the merged run directory")
+    merge.add_argument("--force", action="store_true", help="replace --out if it exists")
     show = sub.add_parser("show", help="print what a model directory holds")
     show.add_argument("path")
     args = p.parse_args(argv)
@@ -282,6 +288,13 @@ def _main(argv=None) -> int:
         if args.cmd == "export":
             dest = export_models(args.run_dir, args.dest, overwrite=args.overwrite)
             print(f"exported {args.run_dir} -> {dest}")
+        elif args.cmd == "merge":
+            from jsnn.run import RunDirError, merge_runs
+
+            try:
+                merge_runs(args.run_dirs, args.out, force=args.force)
+            except RunDirError as e:
+                raise ModelLoadError(str(e)) from None
         else:
             m = load_models(args.path)
             n = sum(int(np.prod(x.shape[1:])) for x in jax.tree_util.tree_leaves(m.actor_params))

@@ -488,3 +488,96 @@ def _progress(total: int, initial: int):
     from tqdm.auto import tqdm
 
     return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True, desc="train (per seed)")
+
+
+# ---------------------------------------------------------------------------------------------- merging
+MERGE_FILE = "merged_from.json"  # which run (and seed) each seed of a merged run came from
+
+
+def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, *, force: bool = False) -> pathlib.Path:
+    """Join finished runs of one protocol trained as separate programs (e.g. one seed per GPU lease, when a run
+    of all seeds does not fit one: BENCHMARKS.md) into one run directory, as if they had trained together:
+    config.json (seeds = their total), best/seed_<k> renumbered 0.. in the order given, bounds.npz,
+    metrics.csv (seed column renumbered), final_eval.json (per-seed lists joined; mean and std over all
+    episodes) and merged_from.json (source run and seed of each k). The runs must have identical configs
+    except `seed` and `seeds`, distinct `seed`s, the same bounds, and a final evaluation; the merged directory
+    is what evaluate.py, jsnn.models export and the robustness tools take."""
+    import shutil
+    import tempfile
+
+    from jsnn.models import ModelLoadError, read_config, seed_dirs
+
+    runs = [pathlib.Path(d) for d in run_dirs]
+    out = pathlib.Path(out_dir)
+    if len(runs) < 2:
+        raise RunDirError("merge_runs needs at least two run directories")
+    configs, finals = [], []
+    for d in runs:
+        for name in ("config.json", "final_eval.json", "metrics.csv"):
+            if not (d / name).is_file():
+                raise RunDirError(f"{d} has no {name}: only finished runs can be merged (finish or finalize it)")
+        try:
+            configs.append(read_config(d))
+        except ModelLoadError as e:
+            raise RunDirError(str(e)) from None
+        finals.append(json.loads((d / "final_eval.json").read_text()))
+    base = {k: v for k, v in configs[0].to_dict().items() if k not in ("seed", "seeds")}
+    for d, c in zip(runs[1:], configs[1:]):
+        other = {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds")}
+        if other != base:
+            changed = sorted(k for k in base if base[k] != other.get(k))
+            raise RunDirError(f"{d} is not the same protocol as {runs[0]} (fields differ: {changed})")
+    seeds = [c.seed for c in configs]
+    if len(set(seeds)) != len(seeds):
+        raise RunDirError(f"the runs share a config seed ({seeds}): their seeds would repeat one another")
+    bounds = [d / BOUNDS_FILE for d in runs]
+    if configs[0].algo == "fsddpg":
+        first = np.load(bounds[0])
+        for b in bounds[1:]:
+            other = np.load(b)
+            if set(other.files) != set(first.files) or any(not np.array_equal(first[k], other[k]) for k in first.files):
+                raise RunDirError(f"{b} differs from {bounds[0]}: FS-DDPG runs must share the encoder bounds (E11)")
+    if out.exists() and not force:
+        raise RunDirError(f"{out} already exists; pass force=True (--force) to replace it")
+
+    sources, rows, k = [], [], 0
+    merged_final: dict[str, Any] = {key: finals[0][key] for key in ("env", "algo", "episodes_per_seed")}
+    per_seed = ("per_seed_mean", "per_seed_std", "returns", "lengths", "best_step", "best_eval_return")
+    for key in per_seed:
+        merged_final[key] = []
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = pathlib.Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        for d, c, final in zip(runs, configs, finals):
+            offset = k
+            for s, best in seed_dirs(d):
+                shutil.copytree(best, tmp / "best" / f"seed_{offset + s}")
+                sources.append({"seed": offset + s, "run": str(d), "run_seed": s, "config_seed": c.seed})
+            k = offset + c.seeds
+            for r in csv.DictReader((d / "metrics.csv").open()):
+                rows.append({**r, "seed": str(offset + int(r["seed"]))})
+            for key in per_seed:
+                merged_final[key] += final[key]
+        returns = np.asarray(merged_final["returns"], dtype=np.float64)
+        merged_final.update(mean=float(returns.mean()), std=float(returns.std()),
+                            wall_seconds=sum(f.get("wall_seconds") or 0.0 for f in finals),
+                            device=finals[0].get("device"), merged_runs=len(runs))
+        for key in ("steps_trained", "training_device"):
+            if any(key in f for f in finals):
+                merged_final[key] = [f.get(key) for f in finals]
+        merged_config = configs[0].replace(seeds=k, seed=min(seeds))
+        config_lib.save(merged_config, tmp / "config.json")
+        if (runs[0] / BOUNDS_FILE).is_file():
+            shutil.copy2(runs[0] / BOUNDS_FILE, tmp / BOUNDS_FILE)
+        rows.sort(key=lambda r: (int(r["step"]), int(r["seed"])))
+        _write_metrics(tmp, rows)
+        atomic_write_text(tmp / "final_eval.json", json.dumps(merged_final, indent=2) + "\n")
+        atomic_write_text(tmp / MERGE_FILE, json.dumps(sources, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.replace(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    print(f"merged {len(runs)} runs ({k} seeds) into {out}: {merged_final['mean']:.1f} +- {merged_final['std']:.1f}")
+    return out

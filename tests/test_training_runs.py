@@ -243,3 +243,58 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     np.testing.assert_array_equal(load_bounds(tmp_path / "runs" / "fsddpg-hopper")[0],
                                   load_bounds(tmp_path / "models" / "hopper-ddpg")[0])
     assert (tmp_path / "models" / "hopper-fsddpg" / "config.json").is_file()
+
+
+def test_merge_runs_joins_single_seed_runs(tmp_path):
+    """Seeds trained as separate runs (one per GPU lease) join into one run directory that loads, evaluates and
+    exports like a run of all seeds; runs of another protocol, a repeated seed or other bounds are refused.
+    The second run is the first one's directory relabelled seed 1, with other best parameters and returns."""
+    import jax
+
+    from jsnn.checkpoint import save_pytree
+    from jsnn.models import load_models
+    from jsnn.run import merge_runs
+
+    cfg = config_lib.from_dict(dict(TINY, env="inverted_pendulum", algo="fsddpg", seeds=1, total_steps=1000,
+                                    eval_every=500, learning_starts=200))
+    bounds = _bounds("inverted_pendulum")
+    a, b = tmp_path / "seed0", tmp_path / "seed1"
+    ra = train_run(cfg, a, bounds=bounds, progress=False, tensorboard=False)
+    shutil.copytree(a, b)
+    config_lib.save(cfg.replace(seed=1), b / "config.json")
+    best_b = jax.tree.map(lambda x: np.asarray(x[0]) + 1.0, load_models(a).actor_params)
+    save_pytree(b / "best" / "seed_0", best_b)
+    final_b = dict(ra.final_eval, returns=[[r + 100.0 for r in ra.final_eval["returns"][0]]])
+    (b / "final_eval.json").write_text(json.dumps(final_b))
+
+    merged = merge_runs([a, b], tmp_path / "merged")
+    final = json.loads((merged / "final_eval.json").read_text())
+    returns = ra.final_eval["returns"] + final_b["returns"]
+    assert final["returns"] == returns and final["merged_runs"] == 2
+    assert final["mean"] == pytest.approx(float(np.mean(returns))) and final["std"] == pytest.approx(np.std(returns))
+    models = load_models(merged)
+    assert models.seed_ids == (0, 1) and models.config.seeds == 2
+    for got, want_a, want_b in zip(jax.tree_util.tree_leaves(models.actor_params),
+                                   jax.tree_util.tree_leaves(load_models(a).actor_params),
+                                   jax.tree_util.tree_leaves(best_b)):
+        np.testing.assert_array_equal(got[0], want_a[0])
+        np.testing.assert_array_equal(got[1], want_b)
+    rows = list(csv.DictReader((merged / "metrics.csv").open()))
+    assert sorted({r["seed"] for r in rows}) == ["0", "1"] and len(rows) == 4
+    sources = json.loads((merged / "merged_from.json").read_text())
+    assert [(s["seed"], s["config_seed"]) for s in sources] == [(0, 0), (1, 1)]
+
+    with pytest.raises(RunDirError, match="already exists"):
+        merge_runs([a, b], merged)
+    with pytest.raises(RunDirError, match="share a config seed"):
+        merge_runs([a, a], tmp_path / "m2")
+    config_lib.save(cfg.replace(seed=1, tau=0.5), b / "config.json")
+    with pytest.raises(RunDirError, match="tau"):
+        merge_runs([a, b], tmp_path / "m3")
+    config_lib.save(cfg.replace(seed=1), b / "config.json")
+    np.savez(b / "bounds.npz", s_min=bounds[0] - 1, s_max=bounds[1])
+    with pytest.raises(RunDirError, match="bounds"):
+        merge_runs([a, b], tmp_path / "m4")
+    (b / "final_eval.json").unlink()
+    with pytest.raises(RunDirError, match="final_eval.json"):
+        merge_runs([a, b], tmp_path / "m5")
