@@ -14,6 +14,11 @@
 # JSNN_ALGOS (default "ddpg fsddpg") picks the agents, e.g. JSNN_ALGOS=fsddpg to train only the spiking agent,
 # whose encoder bounds then come from runs/ddpg-<robot> if that run finished, else from the exported
 # $JSNN_MODELS/<robot>-ddpg, else from the shipped models/<robot>-ddpg/bounds.npz (JSNN_SHIPPED_MODELS).
+#
+# JSNN_SEED_RUNS=N trains the seeds as N separate one-seed runs (seed 0 .. N-1, runs/<algo>-<robot>-seeds/
+# seed_<k>/), one after another, then joins them into runs/<algo>-<robot> (python -m jsnn.models merge): for a
+# run of all seeds that does not fit one machine lease, whose replay cannot outlive it (BENCHMARKS.md). Every
+# command then finishes one seed (or more) for good.
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
@@ -24,37 +29,53 @@ extra=("$@")
 runs=${JSNN_RUNS:-runs}
 models=${JSNN_MODELS:-models}
 shipped=${JSNN_SHIPPED_MODELS:-models}  # the models checked in with the repository (bounds of last resort)
+seed_runs=${JSNN_SEED_RUNS:-0}
 start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
 
+# train RUN_DIR ALGO [train.py args]: finish or continue one run; exits 3 (whole script) when time is up
+train() {
+  local run=$1 algo=$2; shift 2
+  [[ -f $run/final_eval.json ]] && return 0
+  local budget need
+  budget=$(left)
+  # a run's first chunk (compilation included) cannot be cut short: start a run only with time for it
+  need=${JSNN_MIN_START_MINUTES:-3}
+  [[ -f $run/checkpoints/LATEST ]] && need=${JSNN_MIN_RESUME_MINUTES:-1.5}
+  if python3 -c "import sys; sys.exit(0 if $budget < $need else 1)"; then
+    echo "time is up before $run ($budget min left, $need needed); run again to continue" >&2; exit 3
+  fi
+  local args=(--env "$robot" --algo "$algo" --out "$run" --no-progress --max-minutes "$budget" "${extra[@]}" "$@")
+  if [[ -f $run/checkpoints/LATEST ]]; then
+    args+=(--resume)
+  elif [[ $algo == fsddpg ]]; then
+    local bounds=$runs/ddpg-$robot
+    [[ -f $bounds/bounds.npz && -f $bounds/final_eval.json ]] || bounds=$models/$robot-ddpg
+    [[ -f $bounds/bounds.npz ]] || bounds=$shipped/$robot-ddpg
+    [[ -f $bounds/bounds.npz ]] || { echo "FS-DDPG needs DDPG's bounds: no $runs/ddpg-$robot nor shipped" \
+      "$shipped/$robot-ddpg (run with JSNN_ALGOS=ddpg first)" >&2; exit 2; }
+    args+=(--bounds "$bounds")
+  fi
+  local rc=0
+  say python3 experiments/train.py "${args[@]}" || rc=$?
+  [[ $rc == 3 ]] && { echo "paused: run again to continue" >&2; exit 3; }
+  [[ $rc != 0 ]] && exit "$rc"
+  return 0
+}
+
 for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
   [[ $algo == ddpg || $algo == fsddpg ]] || { echo "JSNN_ALGOS: unknown agent '$algo' (ddpg, fsddpg)" >&2; exit 2; }
   run=$runs/$algo-$robot
-  if [[ ! -f $run/final_eval.json ]]; then
-    budget=$(left)
-    # a run's first chunk (compilation included) cannot be cut short: start a run only with time for it
-    need=${JSNN_MIN_START_MINUTES:-3}
-    [[ -f $run/checkpoints/LATEST ]] && need=${JSNN_MIN_RESUME_MINUTES:-1.5}
-    if python3 -c "import sys; sys.exit(0 if $budget < $need else 1)"; then
-      echo "time is up before $algo ($budget min left, $need needed); run again to continue" >&2; exit 3
-    fi
-    args=(--env "$robot" --algo "$algo" --out "$run" --no-progress --max-minutes "$budget" "${extra[@]}")
-    if [[ -f $run/checkpoints/LATEST ]]; then
-      args+=(--resume)
-    elif [[ $algo == fsddpg ]]; then
-      bounds=$runs/ddpg-$robot
-      [[ -f $bounds/bounds.npz && -f $bounds/final_eval.json ]] || bounds=$models/$robot-ddpg
-      [[ -f $bounds/bounds.npz ]] || bounds=$shipped/$robot-ddpg
-      [[ -f $bounds/bounds.npz ]] || { echo "FS-DDPG needs DDPG's bounds: no $runs/ddpg-$robot nor shipped" \
-        "$shipped/$robot-ddpg (run with JSNN_ALGOS=ddpg first)" >&2; exit 2; }
-      args+=(--bounds "$bounds")
-    fi
-    rc=0
-    say python3 experiments/train.py "${args[@]}" || rc=$?
-    [[ $rc == 3 ]] && { echo "paused: run again to continue" >&2; exit 3; }
-    [[ $rc != 0 ]] && exit "$rc"
+  if [[ $seed_runs -gt 0 && ! -f $run/final_eval.json ]]; then
+    parts=()
+    for ((k = 0; k < seed_runs; k++)); do
+      parts+=("$runs/$algo-$robot-seeds/seed_$k")
+      train "${parts[-1]}" "$algo" --seeds 1 --set "seed=$k"
+    done
+    say python3 -m jsnn.models merge "${parts[@]}" --out "$run" --force
   fi
+  train "$run" "$algo"
   if [[ ! -f $models/$robot-$algo/config.json || $run/final_eval.json -nt $models/$robot-$algo/config.json ]]; then
     say python3 -m jsnn.models export "$run" "$models/$robot-$algo" --overwrite
     say python3 experiments/evaluate.py "$run" --gymnasium

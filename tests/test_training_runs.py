@@ -245,6 +245,32 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     assert (tmp_path / "models" / "hopper-fsddpg" / "config.json").is_file()
 
 
+@pytest.mark.slow  # ~3 min on 2 cores: five processes each compile; merge_runs itself is tested below
+def test_reproduce_script_seed_by_seed(tmp_path):
+    """JSNN_SEED_RUNS=2: two one-seed runs (seeds 0 and 1), joined into runs/ddpg-inverted_pendulum, exported and
+    evaluated (InvertedPendulum: the fastest robot to compile)."""
+    import os
+    import pathlib
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
+    env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2"}
+    done = subprocess.run(["bash", "experiments/reproduce.sh", "inverted_pendulum", "--", "--steps", "2000", *tiny],
+                          cwd=root, env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    parts = [tmp_path / "runs" / "ddpg-inverted_pendulum-seeds" / f"seed_{k}" for k in (0, 1)]
+    for k, part in enumerate(parts):
+        cfg = json.loads((part / "config.json").read_text())
+        assert (cfg["seed"], cfg["seeds"]) == (k, 1)
+    finals = [json.loads((p / "final_eval.json").read_text()) for p in parts]
+    merged = json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "final_eval.json").read_text())
+    assert merged["returns"] == finals[0]["returns"] + finals[1]["returns"]
+    assert json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "config.json").read_text())["seeds"] == 2
+    assert "protocol done for inverted_pendulum" in done.stdout
+
+
 def test_merge_runs_joins_single_seed_runs(tmp_path):
     """Seeds trained as separate runs (one per GPU lease) join into one run directory that loads, evaluates and
     exports like a run of all seeds; runs of another protocol, a repeated seed or other bounds are refused.
