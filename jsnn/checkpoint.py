@@ -10,6 +10,7 @@ A checkpoint exists only once LATEST names it, so a run killed mid-save resumes 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -36,6 +37,23 @@ def atomic_write_text(path: pathlib.Path, text: str) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def atomic_directory(dest: pathlib.Path):
+    """Yield an empty temporary sibling of `dest` to fill; when the block succeeds it replaces `dest` (an old
+    `dest` is removed first), when it fails it is deleted, so `dest` is never left half-written."""
+    dest = pathlib.Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = pathlib.Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
+    try:
+        yield tmp
+        if dest.exists():
+            shutil.rmtree(dest)
+        tmp.replace(dest)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def _flat_leaves(tree: Any) -> dict[str, np.ndarray]:

@@ -25,7 +25,6 @@ import pathlib
 import re
 import shutil
 import sys
-import tempfile
 from typing import Any, Callable
 
 import jax
@@ -34,7 +33,7 @@ import numpy as np
 
 from jsnn import config as config_lib
 from jsnn.agents import Agent, make_agent
-from jsnn.checkpoint import CheckpointError, restore_pytree
+from jsnn.checkpoint import CheckpointError, atomic_directory, restore_pytree
 from jsnn.config import TrainConfig
 from jsnn.neurons import host_kernel
 
@@ -248,21 +247,13 @@ def export_models(run_dir: str | pathlib.Path, dest: str | pathlib.Path | None =
         raise ValueError(f"export destination {dest} is the run directory itself")
     if dest.exists() and not overwrite:
         raise FileExistsError(f"{dest} already exists; pass overwrite=True (--overwrite) to replace it")
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = pathlib.Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
-    try:
+    with atomic_directory(dest) as tmp:
         shutil.copy2(run_dir / CONFIG_FILE, tmp / CONFIG_FILE)
         for name in (BOUNDS_FILE,) + EXTRA_FILES:
             if (run_dir / name).is_file():
                 shutil.copy2(run_dir / name, tmp / name)
         for _, d in seed_dirs(run_dir):
             shutil.copytree(d, tmp / BEST_DIR / d.name)
-        if dest.exists():
-            shutil.rmtree(dest)
-        tmp.replace(dest)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return dest
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from jsnn import config as config_lib
 from jsnn import sharding
 from jsnn.agents import make_agent
-from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_write_text, save_pytree
+from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
 from jsnn.train import make_train, with_matmul_precision
@@ -503,7 +503,6 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     except `seed` and `seeds`, distinct `seed`s, the same bounds, and a final evaluation; the merged directory
     is what evaluate.py, jsnn.models export and the robustness tools take."""
     import shutil
-    import tempfile
 
     from jsnn.models import ModelLoadError, read_config, seed_dirs
 
@@ -545,9 +544,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     per_seed = ("per_seed_mean", "per_seed_std", "returns", "lengths", "best_step", "best_eval_return")
     for key in per_seed:
         merged_final[key] = []
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = pathlib.Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with atomic_directory(out) as tmp:
         for d, c, final in zip(runs, configs, finals):
             offset = k
             for s, best in seed_dirs(d):
@@ -573,11 +570,5 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         _write_metrics(tmp, rows)
         atomic_write_text(tmp / "final_eval.json", json.dumps(merged_final, indent=2) + "\n")
         atomic_write_text(tmp / MERGE_FILE, json.dumps(sources, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.replace(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     print(f"merged {len(runs)} runs ({k} seeds) into {out}: {merged_final['mean']:.1f} +- {merged_final['std']:.1f}")
     return out
