@@ -4,6 +4,7 @@
 # written to $OUT/diagnosis.txt.
 #
 #   bash experiments/diagnose/gpu_diagnosis.sh          (after the device prefix that installs .whl/)
+#   JSNN_DIAG_SHORT=1 bash experiments/diagnose/gpu_diagnosis.sh    parts 1-2 only (~3 min): bytes, update 5 vs 1 seed
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 out=${OUT:-/tmp/device-out}/diagnosis.txt
@@ -16,6 +17,7 @@ part 50 python3 experiments/diagnose/update_bytes.py --seeds 1 5
 # 2. the update alone: 5 seeds (both schedules), then 1 seed (bandwidth-bound updates cost ~seeds x)
 part 80 python3 experiments/diagnose/kernel_probe.py --kernels pallas --schedules sequential paired --repeats 2
 part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2
+[[ -n ${JSNN_DIAG_SHORT:-} ]] && exit 0
 # 3. the real chunk of 1 seed (does a one-seed run fit a lease?)
 part 80 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
   --chunk-steps 10 --chunks-only
