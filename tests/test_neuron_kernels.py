@@ -73,6 +73,21 @@ def test_kernel_under_vmap_and_jit_matches_each_seed():
         np.testing.assert_array_equal(np.asarray(fused[s]), np.asarray(lif_scan(x[s], LIFParameters(), unroll=1)))
 
 
+def test_kernel_gradient_under_vmap_matches_the_scans():
+    """Seeds vmapped over the gradient (as in training), the voltages' cotangent a symbolic zero."""
+    x = jnp.stack([_inputs((8, 3, 37), seed=s) for s in range(2)])
+    w = _inputs((8, 3, 37), 1.0, 5)
+
+    def loss(x, kernel):
+        z, v = lif_scan(x, LIFParameters(), return_voltages=True, unroll=1, kernel=kernel)
+        return jnp.sum(z * w), jnp.mean(v)
+
+    grads = {k: jax.jit(jax.vmap(jax.grad(loss, has_aux=True), in_axes=(0, None)), static_argnums=1)(x, k)[0]
+             for k in ("scan", "pallas")}
+    assert float(jnp.abs(grads["scan"]).max()) > 1e-3
+    np.testing.assert_allclose(np.asarray(grads["pallas"]), np.asarray(grads["scan"]), rtol=1e-4, atol=1e-6)
+
+
 def test_spiking_networks_with_the_kernel_give_the_scans_gradients():
     from jsnn import config as config_lib
     from jsnn.agents import make_agent
