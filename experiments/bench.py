@@ -193,6 +193,18 @@ def _base_state(cfg, replay_rows: int):
     return trainer, jax.tree.map(jnp.copy, state)
 
 
+def seeds_state(cfg, seeds: int, replay_rows: int):
+    """(trainer, state) for the update benches: `_base_state`, stacked on a leading seed axis when seeds > 1
+    (every seed starts from the same parameters and replay)."""
+    import jax
+    import jax.numpy as jnp
+
+    trainer, state = _base_state(cfg, replay_rows)
+    if seeds > 1:
+        state = jax.tree.map(lambda x: jnp.repeat(x[None], seeds, axis=0), state)
+    return trainer, state
+
+
 def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None,
                      with_hlo: bool = False):
     """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds.
@@ -200,12 +212,9 @@ def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int,
     samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite (and the
     optimised HLO text under "hlo" if `with_hlo`)."""
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
-    trainer, state = _base_state(cfg, replay_rows)
-    if seeds > 1:
-        state = jax.tree.map(lambda x: jnp.repeat(x[None], seeds, axis=0), state)
+    trainer, state = seeds_state(cfg, seeds, replay_rows)
 
     def many(state, key):
         state, metrics = jax.lax.scan(trainer.update, state, jax.random.split(key, scan))

@@ -80,8 +80,7 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
     if cfg_file.is_file():
         existing = json.loads(cfg_file.read_text())
         if existing != config.to_dict() and not force:
-            changed = sorted(k for k in set(existing) | set(config.to_dict())
-                             if existing.get(k) != config.to_dict().get(k))
+            changed = _changed_fields(existing, config.to_dict())
             raise RunDirError(f"{out} holds a different run (fields differ: {changed}); choose another --out or"
                               f" pass --force to overwrite it")
         if not resume and not force and (out / "checkpoints" / "LATEST").exists():
@@ -90,6 +89,11 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
         raise RunDirError(f"nothing to resume in {out}: no config.json")
     out.mkdir(parents=True, exist_ok=True)
     config_lib.save(config, cfg_file)
+
+
+def _changed_fields(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
+    """The sorted keys whose values differ between two config dicts (a key missing on one side differs)."""
+    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
 def _finite_per_seed(tree) -> np.ndarray:
@@ -504,38 +508,37 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     is what evaluate.py, jsnn.models export and the robustness tools take."""
     import shutil
 
-    from jsnn.models import ModelLoadError, read_config, seed_dirs
+    from jsnn.models import ModelLoadError, read_bounds, read_config, seed_dirs
 
     runs = [pathlib.Path(d) for d in run_dirs]
     out = pathlib.Path(out_dir)
     if len(runs) < 2:
         raise RunDirError("merge_runs needs at least two run directories")
-    configs, finals = [], []
+    configs, bounds, finals = [], [], []
     for d in runs:
         for name in ("config.json", "final_eval.json", "metrics.csv"):
             if not (d / name).is_file():
                 raise RunDirError(f"{d} has no {name}: only finished runs can be merged (finish or finalize it)")
         try:
             configs.append(read_config(d))
+            bounds.append(read_bounds(d, required=configs[-1].algo == "fsddpg"))
         except ModelLoadError as e:
             raise RunDirError(str(e)) from None
         finals.append(json.loads((d / "final_eval.json").read_text()))
-    base = {k: v for k, v in configs[0].to_dict().items() if k not in ("seed", "seeds")}
+    def protocol(c: TrainConfig) -> dict[str, Any]:
+        return {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds")}
+
     for d, c in zip(runs[1:], configs[1:]):
-        other = {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds")}
-        if other != base:
-            changed = sorted(k for k in base if base[k] != other.get(k))
+        if changed := _changed_fields(protocol(configs[0]), protocol(c)):
             raise RunDirError(f"{d} is not the same protocol as {runs[0]} (fields differ: {changed})")
     seeds = [c.seed for c in configs]
     if len(set(seeds)) != len(seeds):
         raise RunDirError(f"the runs share a config seed ({seeds}): their seeds would repeat one another")
-    bounds = [d / BOUNDS_FILE for d in runs]
     if configs[0].algo == "fsddpg":
-        first = np.load(bounds[0])
-        for b in bounds[1:]:
-            other = np.load(b)
-            if set(other.files) != set(first.files) or any(not np.array_equal(first[k], other[k]) for k in first.files):
-                raise RunDirError(f"{b} differs from {bounds[0]}: FS-DDPG runs must share the encoder bounds (E11)")
+        for d, b in zip(runs[1:], bounds[1:]):
+            if b.keys() != bounds[0].keys() or any(not np.array_equal(bounds[0][k], b[k]) for k in b):
+                raise RunDirError(f"{d / BOUNDS_FILE} differs from {runs[0] / BOUNDS_FILE}: FS-DDPG runs must share "
+                                  f"the encoder bounds (E11)")
     if out.exists() and not force:
         raise RunDirError(f"{out} already exists; pass force=True (--force) to replace it")
 
@@ -557,7 +560,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
                 merged_final[key] += final[key]
         returns = np.asarray(merged_final["returns"], dtype=np.float64)
         merged_final.update(mean=float(returns.mean()), std=float(returns.std()),
-                            wall_seconds=sum(f.get("wall_seconds") or 0.0 for f in finals),
+                            wall_seconds=_sum_or_none(f.get("wall_seconds") for f in finals),
                             device=finals[0].get("device"), merged_runs=len(runs))
         for key in ("steps_trained", "training_device"):
             if any(key in f for f in finals):
@@ -572,3 +575,9 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         atomic_write_text(tmp / MERGE_FILE, json.dumps(sources, indent=2) + "\n")
     print(f"merged {len(runs)} runs ({k} seeds) into {out}: {merged_final['mean']:.1f} +- {merged_final['std']:.1f}")
     return out
+
+
+def _sum_or_none(values) -> float | None:
+    """The sum, or None when any value is unknown (None): a wall-clock with a run missing is not a total."""
+    values = list(values)
+    return None if any(v is None for v in values) else float(sum(values))

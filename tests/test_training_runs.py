@@ -321,6 +321,9 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     np.savez(b / "bounds.npz", s_min=bounds[0] - 1, s_max=bounds[1])
     with pytest.raises(RunDirError, match="bounds"):
         merge_runs([a, b], tmp_path / "m4")
+    (b / "bounds.npz").unlink()
+    with pytest.raises(RunDirError, match="has no bounds.npz"):
+        merge_runs([a, b], tmp_path / "m4")
     (b / "final_eval.json").unlink()
     with pytest.raises(RunDirError, match="final_eval.json"):
         merge_runs([a, b], tmp_path / "m5")

@@ -37,9 +37,8 @@ def main(argv=None) -> int:
     from bench import time_jsnn_update, update_config
 
     print(f"{jax.devices()[0].device_kind}, JAX {jax.__version__}", flush=True)
-    print("| neuron kernel | update schedule | matmul precision | seeds | ms per update (all seeds) | compile s | finite loss "
-          "| HLO ops in the program:"
-          " fusions / custom calls / while loops |", flush=True)
+    print("| neuron kernel | update schedule | matmul precision | seeds | ms per update (all seeds) | compile s "
+          "| finite loss | HLO ops in the program: fusions / custom calls / while loops |", flush=True)
     print("|---|---|---|---|---|---|---|---|", flush=True)
     for kernel, schedule, precision in itertools.product(args.kernels, args.schedules, args.precisions):
         cfg = update_config(args.quick, args.seeds).replace(neuron_kernel=kernel, update_schedule=schedule)
@@ -47,13 +46,13 @@ def main(argv=None) -> int:
             r = time_jsnn_update(cfg, args.seeds, args.scan, args.repeats, 10_000 if args.quick else 100_000,
                                  precision=precision, with_hlo=True)
         except Exception as e:  # report and go on to the next kernel
-            print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | failed: {type(e).__name__}: {str(e)[:300]} | | | |",
-                  flush=True)
+            print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | failed: {type(e).__name__}: "
+                  f"{str(e)[:300]} | | | |", flush=True)
             continue
         counts = " / ".join(str(len(re.findall(pattern, r["hlo"])))
                             for pattern in (r"\sfusion\(", r"\scustom-call\(", r"\swhile\("))
-        print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} | {r['finite']} "
-              f"| {counts} |", flush=True)
+        print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} "
+              f"| {r['finite']} | {counts} |", flush=True)
         if args.hlo_out:
             pathlib.Path(args.hlo_out).mkdir(parents=True, exist_ok=True)
             name = f"update-{kernel}-{schedule}-{precision}-{args.seeds}seeds.hlo.gz"

@@ -22,14 +22,12 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))
 def update_cost(cfg, seeds: int) -> dict[str, float]:
     """{"flops", "bytes"} of one `Trainer.update` for `seeds` seeds (vmapped), as XLA's compiled cost analysis."""
     import jax
-    import jax.numpy as jnp
 
-    from bench import _base_state
+    from bench import seeds_state
 
-    trainer, state = _base_state(cfg, 1000)
+    trainer, state = seeds_state(cfg, seeds, 1000)
     fn = trainer.update
     if seeds > 1:
-        state = jax.tree.map(lambda x: jnp.repeat(x[None], seeds, axis=0), state)
         fn = jax.vmap(fn)
         keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     else:
