@@ -29,9 +29,9 @@ from jsnn.agents import make_agent
 from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
+from jsnn.models import BOUNDS_FILE
 from jsnn.train import make_train, with_matmul_precision
 
-BOUNDS_FILE = "bounds.npz"
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 
 
