@@ -45,6 +45,9 @@ def parse_args(argv=None):
     p.add_argument("--checkpoint-minutes", type=float, default=5.0,
                    help="checkpoint the full training state (replay included) at most this often, plus at a"
                         " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
+    p.add_argument("--layout", choices=("auto", "gpu", "cpu"), default="auto",
+                   help="the defaults above: 'auto' those of this machine's backend; 'gpu' the GPU's on any machine"
+                        " (a seed trained on a CPU then joins GPU-trained seeds: python -m jsnn.models merge)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--finalize", action="store_true",
                    help="do not train: give the run in --out that stopped for good and lost its checkpoints (a"
@@ -77,7 +80,7 @@ def build_config(args):
     explicit = {kv.split("=", 1)[0].strip() for kv in args.set}
     if args.config:
         explicit |= set(config_lib.read_file(args.config))
-    on_gpu = jax.default_backend() == "gpu"
+    on_gpu = args.layout == "gpu" or (args.layout == "auto" and jax.default_backend() == "gpu")
     gpu_layout = on_gpu and "envs_per_seed" not in explicit
     if gpu_layout:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")

@@ -32,6 +32,9 @@ from jsnn.evaluate import make_evaluator, summarise_bounds
 from jsnn.models import BOUNDS_FILE
 from jsnn.train import make_train, with_matmul_precision
 
+# config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
+# numbers to float rounding): seeds trained on different machines (GPU, CPU) that differ only in these still merge
+EXECUTION_FIELDS = ("eval_group", "neuron_kernel")
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 
 
@@ -504,7 +507,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     config.json (seeds = their total), best/seed_<k> renumbered 0.. in the order given, bounds.npz,
     metrics.csv (seed column renumbered), final_eval.json (per-seed lists joined; mean and std over all
     episodes) and merged_from.json (source run and seed of each k). The runs must have identical configs
-    except `seed` and `seeds`, distinct `seed`s, the same bounds, and a final evaluation; the merged directory
+    except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s, the same bounds, and a final evaluation; the merged directory
     is what evaluate.py, jsnn.models export and the robustness tools take."""
     import shutil
 
@@ -526,7 +529,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
             raise RunDirError(str(e)) from None
         finals.append(json.loads((d / "final_eval.json").read_text()))
     def protocol(c: TrainConfig) -> dict[str, Any]:
-        return {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds")}
+        return {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds") + EXECUTION_FIELDS}
 
     for d, c in zip(runs[1:], configs[1:]):
         if changed := _changed_fields(protocol(configs[0]), protocol(c)):
@@ -552,7 +555,8 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
             offset = k
             for s, best in seed_dirs(d):
                 shutil.copytree(best, tmp / "best" / f"seed_{offset + s}")
-                sources.append({"seed": offset + s, "run": str(d), "run_seed": s, "config_seed": c.seed})
+                sources.append({"seed": offset + s, "run": str(d), "run_seed": s, "config_seed": c.seed,
+                                **{f: getattr(c, f) for f in EXECUTION_FIELDS}})
             k = offset + c.seeds
             for r in csv.DictReader((d / "metrics.csv").open()):
                 rows.append({**r, "seed": str(offset + int(r["seed"]))})

@@ -203,6 +203,11 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
     assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas")
     assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
     assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
+    forced = build("--layout", "gpu")  # the GPU's layout on a CPU (its seed merges with GPU-trained seeds)
+    assert forced.replace(neuron_kernel="pallas") == gpu and forced.neuron_kernel == "scan"
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert build("--layout", "cpu").replace(neuron_kernel="scan") == cpu
     cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
     assert cheetah.learning_starts == 10000 and cheetah.early_steps == 20000  # ~9k steps of learning at 8 envs
     assert build("--steps", "10000").early_steps == 0  # no main phase would be left
@@ -287,7 +292,8 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     a, b = tmp_path / "seed0", tmp_path / "seed1"
     ra = train_run(cfg, a, bounds=bounds, progress=False, tensorboard=False)
     shutil.copytree(a, b)
-    config_lib.save(cfg.replace(seed=1), b / "config.json")
+    # seed 1 "trained elsewhere": other execution fields (evaluation batching, neuron kernel) still merge
+    config_lib.save(cfg.replace(seed=1, eval_group=cfg.eval_group + 1, neuron_kernel="pallas"), b / "config.json")
     best_b = jax.tree.map(lambda x: np.asarray(x[0]) + 1.0, load_models(a).actor_params)
     save_pytree(b / "best" / "seed_0", best_b)
     final_b = dict(ra.final_eval, returns=[[r + 100.0 for r in ra.final_eval["returns"][0]]])
@@ -308,7 +314,7 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     rows = list(csv.DictReader((merged / "metrics.csv").open()))
     assert sorted({r["seed"] for r in rows}) == ["0", "1"] and len(rows) == 4
     sources = json.loads((merged / "merged_from.json").read_text())
-    assert [(s["seed"], s["config_seed"]) for s in sources] == [(0, 0), (1, 1)]
+    assert [(s["seed"], s["config_seed"], s["neuron_kernel"]) for s in sources] == [(0, 0, "scan"), (1, 1, "pallas")]
 
     with pytest.raises(RunDirError, match="already exists"):
         merge_runs([a, b], merged)
