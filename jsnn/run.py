@@ -507,8 +507,9 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     config.json (seeds = their total), best/seed_<k> renumbered 0.. in the order given, bounds.npz,
     metrics.csv (seed column renumbered), final_eval.json (per-seed lists joined; mean and std over all
     episodes) and merged_from.json (source run and seed of each k). The runs must have identical configs
-    except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s, the same bounds, and a final evaluation; the merged directory
-    is what evaluate.py, jsnn.models export and the robustness tools take."""
+    except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s, the
+    same bounds, and a final evaluation; the merged directory is what evaluate.py, jsnn.models export and the
+    robustness tools take."""
     import shutil
 
     from jsnn.models import ModelLoadError, read_bounds, read_config, seed_dirs
