@@ -193,36 +193,40 @@ def _base_state(cfg, replay_rows: int):
     return trainer, jax.tree.map(jnp.copy, state)
 
 
-def seeds_state(cfg, seeds: int, replay_rows: int):
-    """(trainer, state) for the update benches: `_base_state`, stacked on a leading seed axis when seeds > 1
-    (every seed starts from the same parameters and replay)."""
+def seeds_state(cfg, seeds: int, replay_rows: int, vmapped: bool = True):
+    """(trainer, state) for the update benches: `_base_state`, stacked on a leading seed axis (every seed starts
+    from the same parameters and replay). `vmapped=False` (one seed only): no seed axis, the update called
+    without vmap, which training never does (jsnn.train vmaps over seeds, 1 included)."""
     import jax
     import jax.numpy as jnp
 
+    if not vmapped and seeds != 1:
+        raise ValueError(f"an update without the seed axis runs one seed, not {seeds}")
     trainer, state = _base_state(cfg, replay_rows)
-    if seeds > 1:
+    if vmapped:
         state = jax.tree.map(lambda x: jnp.repeat(x[None], seeds, axis=0), state)
     return trainer, state
 
 
 def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None,
-                     with_hlo: bool = False):
-    """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds.
+                     with_hlo: bool = False, vmapped: bool = True):
+    """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds (1
+    included, as training runs it; `vmapped=False`: one seed without the seed axis, see `seeds_state`).
     Every seed starts from the same parameters (the work per update does not depend on their values) and
     samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite (and the
     optimised HLO text under "hlo" if `with_hlo`)."""
     import jax
     import numpy as np
 
-    trainer, state = seeds_state(cfg, seeds, replay_rows)
+    trainer, state = seeds_state(cfg, seeds, replay_rows, vmapped)
 
     def many(state, key):
         state, metrics = jax.lax.scan(trainer.update, state, jax.random.split(key, scan))
         return state, metrics["critic_loss"][-1]
 
-    fn = jax.vmap(many) if seeds > 1 else many
-    call_keys = jax.random.split(jax.random.PRNGKey(1), (repeats + 2) * max(seeds, 1)).reshape(repeats + 2, -1, 2)
-    call_keys = call_keys if seeds > 1 else call_keys[:, 0]
+    fn = jax.vmap(many) if vmapped else many
+    call_keys = jax.random.split(jax.random.PRNGKey(1), (repeats + 2) * seeds).reshape(repeats + 2, seeds, 2)
+    call_keys = call_keys if vmapped else call_keys[:, 0]
     with _precision_ctx(precision):
         t0 = time.perf_counter()
         lowered = jax.jit(fn, donate_argnums=0).lower(state, call_keys[0])
@@ -475,8 +479,7 @@ def main(argv=None):
             cfg = update_config(args.quick, seeds).replace(neuron_kernel=kernel)
             r, err = _try(time_jsnn_update, cfg, seeds, args.update_scan, args.repeats, args.replay_rows, prec)
             jsnn_upd[(seeds, prec, kernel)] = r
-            label = (f"jsnn `Trainer.update`, jit, scan of {args.update_scan}" + (", vmap" if seeds > 1 else "")
-                     + f", neuron kernel {kernel}")
+            label = f"jsnn `Trainer.update`, jit, scan of {args.update_scan}, vmap, neuron kernel {kernel}"
             if r is None:
                 rows.append([label, prec, seeds, "-", err, "-"])
             else:

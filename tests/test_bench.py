@@ -57,9 +57,10 @@ def test_quick_prints_tables(quick_output):
     assert re.search(r"\d{4}-\d{2}-\d{2}", text.splitlines()[0])  # the date
     for heading in ("## 1. One FS-DDPG update", "## 2. Training env-steps/s", "## 3. Ceilings", "## 4. Goals"):
         assert heading in text
-    one = _row(text, "jsnn `Trainer.update`, jit, scan of 2, neuron kernel scan |")
-    five = _row(text, "jsnn `Trainer.update`, jit, scan of 2, vmap, neuron kernel scan |")
-    assert one[2] == "1" and five[2] == "5"
+    label = "| jsnn `Trainer.update`, jit, scan of 2, vmap, neuron kernel scan |"
+    updates = [[c.strip() for c in line.strip().strip("|").split("|")] for line in text.splitlines()
+               if line.startswith(label)]
+    one, five = (next(r for r in updates if r[2] == n) for n in ("1", "5"))  # 1 seed vmapped too, as training
     assert _is_number(one[3]) and _is_number(five[3])
     assert "skipped (--skip)" in _row(text, "jsnn DDPG / FS-DDPG training")
     assert _is_number(_row(text, "FS-DDPG update, 5 seeds | float32")[2])  # a matmul rate

@@ -29,6 +29,9 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--scan", type=int, default=20)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--no-vmap", action="store_true",
+                   help="one seed without the seed axis (training always vmaps; on an H100 this path took 794 ms"
+                        " per update, BENCHMARKS.md session 9)")
     p.add_argument("--quick", action="store_true", help="tiny networks (CPU check of the script)")
     p.add_argument("--hlo-out", default=None, help="also write each program's optimised HLO (gzip) into this folder")
     args = p.parse_args(argv)
@@ -44,14 +47,15 @@ def main(argv=None) -> int:
         cfg = update_config(args.quick, args.seeds).replace(neuron_kernel=kernel, update_schedule=schedule)
         try:
             r = time_jsnn_update(cfg, args.seeds, args.scan, args.repeats, 10_000 if args.quick else 100_000,
-                                 precision=precision, with_hlo=True)
+                                 precision=precision, with_hlo=True, vmapped=not args.no_vmap)
         except Exception as e:  # report and go on to the next kernel
             print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | failed: {type(e).__name__}: "
                   f"{str(e)[:300]} | | | |", flush=True)
             continue
         counts = " / ".join(str(len(re.findall(pattern, r["hlo"])))
                             for pattern in (r"\sfusion\(", r"\scustom-call\(", r"\swhile\("))
-        print(f"| {kernel} | {schedule} | {precision} | {args.seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} "
+        seeds = f"{args.seeds} (no vmap)" if args.no_vmap else args.seeds
+        print(f"| {kernel} | {schedule} | {precision} | {seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} "
               f"| {r['finite']} | {counts} |", flush=True)
         if args.hlo_out:
             pathlib.Path(args.hlo_out).mkdir(parents=True, exist_ok=True)

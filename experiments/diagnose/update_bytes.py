@@ -25,13 +25,9 @@ def update_cost(cfg, seeds: int) -> dict[str, float]:
 
     from bench import seeds_state
 
-    trainer, state = seeds_state(cfg, seeds, 1000)
-    fn = trainer.update
-    if seeds > 1:
-        fn = jax.vmap(fn)
-        keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    else:
-        keys = jax.random.PRNGKey(0)
+    trainer, state = seeds_state(cfg, seeds, 1000)  # a seed axis, 1 included, as training runs the update
+    fn = jax.vmap(trainer.update)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
     cost = jax.jit(fn).lower(state, keys).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
     return {"flops": float(cost["flops"]), "bytes": float(cost["bytes accessed"])}
