@@ -25,8 +25,11 @@ want 1 && part 50 python3 experiments/diagnose/update_bytes.py --seeds 1 5
 want 2 && part 80 python3 experiments/diagnose/kernel_probe.py --kernels pallas --schedules sequential paired \
   --repeats 2
 # 3. the update alone, 1 seed: with its seed axis (as training runs it) and without (794 ms on the H100 in session 9)
-want 3 && part 60 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2
-want 3 && part 100 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2 --no-vmap
+# (both programs' optimised HLO come back in $OUT/hlo/ to be compared)
+hlo=${OUT:-/tmp/device-out}/hlo
+want 3 && part 60 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2 --hlo-out "$hlo"
+want 3 && part 100 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 1 --repeats 2 --no-vmap \
+  --hlo-out "$hlo/no-vmap"
 # 4. the real one-seed chunk, then with CUDA graphs for the loops too (launch-bound: should drop)
 want 4 && part 80 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
   --chunk-steps 10 --chunks-only
