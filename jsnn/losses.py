@@ -23,16 +23,26 @@ def td_target(agent: Agent, target_actor: Params, target_critic: Params, batch: 
 
 
 def critic_loss(critic_params: Params, agent: Agent, batch: Transition, target: jax.Array):
-    """E16: mean (Q(s, a) - y)^2. Returns (loss, aux with the mean Q and the critic's diagnostics)."""
-    q, diag = agent.q_with_diagnostics(critic_params, batch.obs, batch.action)
-    return jnp.mean((q - target) ** 2), {"q_mean": jnp.mean(q), **diag}
+    """E16: mean (Q(s, a) - y)^2. Returns (loss, aux with the mean Q)."""
+    q = agent.q(critic_params, batch.obs, batch.action)
+    return jnp.mean((q - target) ** 2), {"q_mean": jnp.mean(q)}
 
 
 def actor_loss(actor_params: Params, agent: Agent, critic_params: Params, obs: jax.Array):
-    """E17: -mean Q(s, mu(s)). Returns (loss, the actor's diagnostics and `actor/saturation`: the fraction of
-    action components with |a| > 0.99, where tanh's gradient has all but vanished)."""
-    rep, diag = agent.act_with_diagnostics(actor_params, obs)
-    return -jnp.mean(agent.q(critic_params, obs, rep)), {**diag, "actor/saturation": _saturation(agent, rep)}
+    """E17: -mean Q(s, mu(s)). Returns (loss, aux with `actor/saturation`: the fraction of action components with
+    |a| > 0.99, where tanh's gradient has all but vanished)."""
+    _, rep = agent.act(actor_params, obs)
+    return -jnp.mean(agent.q(critic_params, obs, rep)), {"actor/saturation": _saturation(agent, rep)}
+
+
+def layer_diagnostics(agent: Agent, actor_params: Params, critic_params: Params, batch: Transition):
+    """The spiking layers' diagnostics (jsnn.networks: spike rate, surrogate window) of the actor on s and the
+    critic on (s, a) of `batch`, as {"actor/<layer>/rate": ..., "critic/<layer>/window": ...}; {} for DDPG.
+    Measured outside the losses (once per vector step, `Trainer.learn`): inside them they cost every update a
+    read of each layer's spikes and voltages."""
+    _, actor_diag = agent.act_with_diagnostics(actor_params, batch.obs)
+    _, critic_diag = agent.q_with_diagnostics(critic_params, batch.obs, batch.action)
+    return jax.lax.stop_gradient({**actor_diag, **critic_diag})
 
 
 def _saturation(agent: Agent, rep: jax.Array) -> jax.Array:
@@ -72,17 +82,15 @@ def paired_gradients(agent: Agent, actor: Params, target_actor: Params, critic: 
     obs_pair = jnp.stack([batch.next_obs, batch.obs])
 
     def act_pair(actor_params):
-        reps, diag = jax.vmap(agent.act_with_diagnostics)(_pair(target_actor, actor_params), obs_pair)
-        return reps, jax.tree.map(lambda d: d[1], diag)
+        return jax.vmap(agent.act)(_pair(target_actor, actor_params), obs_pair)[1]
 
-    reps, act_vjp, a_diag = jax.vjp(act_pair, actor, has_aux=True)
+    reps, act_vjp = jax.vjp(act_pair, actor)
     next_rep, rep = jax.lax.stop_gradient(reps[0]), reps[1]
 
     def critic_pair_loss(critic_params):
-        q, diag = jax.vmap(agent.q_with_diagnostics)(_pair(target_critic, critic_params), obs_pair,
-                                                     jnp.stack([next_rep, batch.action]))
+        q = jax.vmap(agent.q)(_pair(target_critic, critic_params), obs_pair, jnp.stack([next_rep, batch.action]))
         target = jax.lax.stop_gradient(batch.reward + gamma * (1.0 - batch.terminated) * q[0])  # E15
-        return jnp.mean((q[1] - target) ** 2), {"q_mean": jnp.mean(q[1]), **jax.tree.map(lambda d: d[1], diag)}
+        return jnp.mean((q[1] - target) ** 2), {"q_mean": jnp.mean(q[1])}
 
     (c_loss, c_aux), c_grads = jax.value_and_grad(critic_pair_loss, has_aux=True)(critic)
 
@@ -90,7 +98,7 @@ def paired_gradients(agent: Agent, actor: Params, target_actor: Params, critic: 
         a_loss, d_rep = jax.value_and_grad(lambda r: -jnp.mean(agent.q(updated_critic, batch.obs, r)))(
             jax.lax.stop_gradient(rep))
         (a_grads,) = act_vjp(jnp.stack([jnp.zeros_like(d_rep), d_rep]))
-        return a_loss, {**a_diag, "actor/saturation": _saturation(agent, rep)}, a_grads
+        return a_loss, {"actor/saturation": _saturation(agent, rep)}, a_grads
 
     return c_loss, c_aux, c_grads, actor_step
 

@@ -144,9 +144,10 @@ class Trainer:
         return state, metrics
 
     def learn(self, state: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        """updates_per_step updates (`update`) in a lax.scan. Only the learned fields are carried through the
-        loop; replay, environments and noise are read-only there (closed over), so the compiled loop holds no
-        second copy of the replay."""
+        """updates_per_step updates (`update`) in a lax.scan, then the layer diagnostics of the updated networks
+        on one more replay batch (`losses.layer_diagnostics`; they do not feed the learning). Only the learned
+        fields are carried through the loop; replay, environments and noise are read-only there (closed over),
+        so the compiled loop holds no second copy of the replay."""
         keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
         replay = state.replay
 
@@ -155,7 +156,9 @@ class Trainer:
 
         learner, metrics = jax.lax.scan(one_update, state.replace(replay=None, env_state=None, noise=None), keys)
         state = state.replace(**{f: getattr(learner, f) for f in _LEARNED_FIELDS})
-        return state, jax.tree.map(jnp.mean, metrics)
+        probe = replay_sample(replay, jax.random.fold_in(state.key, 2), self.config.batch_size)
+        diagnostics = losses.layer_diagnostics(self.agent, state.actor, state.critic, probe)
+        return state, {**jax.tree.map(jnp.mean, metrics), **diagnostics}
 
     def chunk(self, state: TrainState, num_vector_steps: int) -> tuple[TrainState, dict[str, jax.Array]]:
         """`num_vector_steps` vector steps as one lax.scan, each followed by `learn` once the steps taken
