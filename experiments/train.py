@@ -46,8 +46,9 @@ def parse_args(argv=None):
                    help="checkpoint the full training state (replay included) at most this often, plus at a"
                         " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
     p.add_argument("--layout", choices=("auto", "gpu", "cpu"), default="auto",
-                   help="the defaults above: 'auto' those of this machine's backend; 'gpu' the GPU's on any machine"
-                        " (a seed trained on a CPU then joins GPU-trained seeds: python -m jsnn.models merge)")
+                   help="the defaults above: 'auto' those of this machine's backend; 'gpu' / 'cpu' the GPU's / CPU's"
+                        " on any machine (a seed trained on a CPU in the GPU's layout joins GPU-trained seeds: python"
+                        " -m jsnn.models merge); the neuron kernel stays this machine's in every layout")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--finalize", action="store_true",
                    help="do not train: give the run in --out that stopped for good and lost its checkpoints (a"
@@ -80,11 +81,11 @@ def build_config(args):
     explicit = {kv.split("=", 1)[0].strip() for kv in args.set}
     if args.config:
         explicit |= set(config_lib.read_file(args.config))
-    on_gpu = args.layout == "gpu" or (args.layout == "auto" and jax.default_backend() == "gpu")
-    gpu_layout = on_gpu and "envs_per_seed" not in explicit
+    gpu_defaults = args.layout == "gpu" or (args.layout == "auto" and jax.default_backend() == "gpu")
+    gpu_layout = gpu_defaults and "envs_per_seed" not in explicit
     if gpu_layout:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
-    if on_gpu and "eval_group" not in explicit:
+    if gpu_defaults and "eval_group" not in explicit:
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
     if "neuron_kernel" not in explicit:  # fused Pallas kernels on a GPU: an FS-DDPG update of 5 seeds 2.34 -> 1.73
         overrides.append(f"neuron_kernel={host_kernel()}")  # ms on an H100 (BENCHMARKS.md); no effect on DDPG

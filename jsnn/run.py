@@ -529,6 +529,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         except ModelLoadError as e:
             raise RunDirError(str(e)) from None
         finals.append(json.loads((d / "final_eval.json").read_text()))
+
     def protocol(c: TrainConfig) -> dict[str, Any]:
         return {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds") + EXECUTION_FIELDS}
 
