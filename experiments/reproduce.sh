@@ -18,7 +18,9 @@
 # JSNN_SEED_RUNS=N trains the seeds as N separate one-seed runs (seed 0 .. N-1, runs/<algo>-<robot>-seeds/
 # seed_<k>/), one after another, then joins them into runs/<algo>-<robot> (python -m jsnn.models merge): for a
 # run of all seeds that does not fit one machine lease, whose replay cannot outlive it (BENCHMARKS.md). Every
-# command then finishes one seed (or more) for good.
+# command then finishes one seed (or more) for good. JSNN_PARALLEL=K (default 1) runs up to K of those one-seed
+# runs at once, as K processes sharing the card (each given 0.85/K of its memory): a one-seed run is
+# launch-bound, so K of them may take little longer than one (gpu_diagnosis.sh part 7 measures it).
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
@@ -30,6 +32,8 @@ runs=${JSNN_RUNS:-runs}
 models=${JSNN_MODELS:-models}
 shipped=${JSNN_SHIPPED_MODELS:-models}  # the models checked in with the repository (bounds of last resort)
 seed_runs=${JSNN_SEED_RUNS:-0}
+parallel=${JSNN_PARALLEL:-1}
+[[ $parallel =~ ^[1-9][0-9]*$ ]] || { echo "JSNN_PARALLEL must be a positive integer, not '$parallel'" >&2; exit 2; }
 start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
@@ -69,10 +73,31 @@ for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
   run=$runs/$algo-$robot
   if [[ $seed_runs -gt 0 && ! -f $run/final_eval.json ]]; then
     parts=()
-    for ((k = 0; k < seed_runs; k++)); do
-      parts+=("$runs/$algo-$robot-seeds/seed_$k")
-      train "${parts[-1]}" "$algo" --seeds 1 --set "seed=$k"
-    done
+    for ((k = 0; k < seed_runs; k++)); do parts+=("$runs/$algo-$robot-seeds/seed_$k"); done
+    if [[ $parallel -le 1 ]]; then
+      for ((k = 0; k < seed_runs; k++)); do train "${parts[k]}" "$algo" --seeds 1 --set "seed=$k"; done
+    else
+      # waves of up to $parallel unfinished seeds, each a background process whose output is prefixed with its seed
+      todo=()
+      for ((k = 0; k < seed_runs; k++)); do [[ -f ${parts[k]}/final_eval.json ]] || todo+=("$k"); done
+      share=$(python3 -c "print(round(0.85 / $parallel, 3))")
+      export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$share}
+      for ((i = 0; i < ${#todo[@]}; i += parallel)); do
+        pids=()
+        for k in "${todo[@]:i:parallel}"; do
+          ( train "${parts[k]}" "$algo" --seeds 1 --set "seed=$k" ) > >(sed -u "s/^/[seed $k] /") 2>&1 &
+          pids+=("$!")
+        done
+        worst=0
+        for pid in "${pids[@]}"; do
+          rc=0; wait "$pid" || rc=$?
+          # 3 (time is up / paused) wins over success; any other failure wins over both
+          if [[ $rc != 0 && $rc != 3 ]]; then worst=$rc; elif [[ $rc == 3 && $worst == 0 ]]; then worst=3; fi
+        done
+        [[ $worst == 3 ]] && { echo "paused: run again to continue" >&2; exit 3; }
+        [[ $worst != 0 ]] && exit "$worst"
+      done
+    fi
     say python3 -m jsnn.models merge "${parts[@]}" --out "$run" --force
   fi
   train "$run" "$algo"

@@ -251,9 +251,11 @@ def test_reproduce_script_agent_by_agent(tmp_path):
 
 
 @pytest.mark.slow  # ~3 min on 2 cores: five processes each compile; merge_runs itself is tested below
-def test_reproduce_script_seed_by_seed(tmp_path):
-    """JSNN_SEED_RUNS=2: two one-seed runs (seeds 0 and 1), joined into runs/ddpg-inverted_pendulum, exported and
-    evaluated (InvertedPendulum: the fastest robot to compile)."""
+@pytest.mark.parametrize("parallel", ["1", "2"])
+def test_reproduce_script_seed_by_seed(tmp_path, parallel):
+    """JSNN_SEED_RUNS=2: two one-seed runs (seeds 0 and 1), one after the other or side by side (JSNN_PARALLEL),
+    joined into runs/ddpg-inverted_pendulum, exported and evaluated (InvertedPendulum: the fastest robot to
+    compile)."""
     import os
     import pathlib
     import subprocess
@@ -261,7 +263,7 @@ def test_reproduce_script_seed_by_seed(tmp_path):
     root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
-           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2"}
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2", "JSNN_PARALLEL": parallel}
     done = subprocess.run(["bash", "experiments/reproduce.sh", "inverted_pendulum", "--", "--steps", "2000", *tiny],
                           cwd=root, env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -274,6 +276,8 @@ def test_reproduce_script_seed_by_seed(tmp_path):
     assert merged["returns"] == finals[0]["returns"] + finals[1]["returns"]
     assert json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "config.json").read_text())["seeds"] == 2
     assert "protocol done for inverted_pendulum" in done.stdout
+    # side by side, each seed's output is labelled with it
+    assert ("[seed 1] " in done.stdout + done.stderr) == (parallel == "2")
 
 
 def test_merge_runs_joins_single_seed_runs(tmp_path):

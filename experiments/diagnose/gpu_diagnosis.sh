@@ -7,12 +7,13 @@
 #   JSNN_DIAG_PARTS="3 4" bash experiments/diagnose/gpu_diagnosis.sh    only those parts (default: all, in order)
 #
 # Parts 1-2 ran on an H100 in session 9 (docs/gpu-runs/diagnosis-h100-session9/); 3-4 are next (~4 min): they say
-# whether CUDA graphs make the launch-bound one-seed run (45.85 ms per vector step) cheaper.
+# whether CUDA graphs make the launch-bound one-seed run (45.85 ms per vector step) cheaper; 7 (~4 min) whether
+# several one-seed runs share one card (JSNN_PARALLEL in reproduce.sh).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 out=${OUT:-/tmp/device-out}/diagnosis.txt
 mkdir -p "$(dirname "$out")"
-parts=" ${JSNN_DIAG_PARTS:-1 2 3 4 5 6} "
+parts=" ${JSNN_DIAG_PARTS:-1 2 3 4 5 6 7} "
 want() { [[ $parts == *" $1 "* ]]; }
 part() { local limit=$1; shift; echo "=== $* (limit ${limit}s)" | tee -a "$out"; timeout "$limit" "$@" 2>&1 \
   | grep -v "^WARNING\|Failed to import\|warn(" | tee -a "$out"; }
@@ -39,4 +40,23 @@ want 4 && part 80 env XLA_FLAGS="$graphs" python3 experiments/diagnose/vector_st
 want 5 && part 140 python3 experiments/diagnose/profile_chunk.py --chunk-steps 10 --top 25
 # 6. bfloat16 matmuls
 want 6 && part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas --precisions bfloat16 --repeats 2
+# 7. N one-seed chunks in N processes side by side on the card (launch-bound: do they share it at little cost?);
+# JSNN_DIAG_PROCS (default "2 4"); compiled programs are shared through the XLA cache; JSNN_DIAG_QUICK=1: tiny
+# networks (a CPU check of this part)
+side_by_side() {
+  local n=$1 sync k
+  sync=$(mktemp -d)
+  echo "=== $n one-seed chunks side by side (limit 150s each)" | tee -a "$out"
+  for ((k = 0; k < n; k++)); do
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.8 / $n, 3))") \
+      JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jsnn-xla-cache} \
+      timeout 150 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
+      --chunk-steps 20 --chunks-only --sync-dir "$sync" --sync-count "$n" ${JSNN_DIAG_QUICK:+--quick} 2>&1 \
+      | grep "^|" | sed "s/^/[$n procs, #$k] /" | tee -a "$out" &
+  done
+  wait
+}
+if want 7; then
+  for n in ${JSNN_DIAG_PROCS:-2 4}; do side_by_side "$n"; done
+fi
 exit 0

@@ -2,13 +2,18 @@
 
     python experiments/diagnose/vector_step_probe.py [--algos fsddpg ddpg] [--envs-per-seed 40] [--seeds 5]
         [--steps 50] [--chunk-buffers 0 100000] [--chunk-steps 10] [--hlo-out DIR]
-        [--chunks-only] [--quick]
+        [--chunks-only] [--quick] [--sync-dir DIR --sync-count N]
 
 Each part runs as a jitted lax.scan of --steps iterations over all seeds (vmapped), on the full-size preset of each
 agent (Hopper; FS-DDPG with placeholder bounds): the vector step (act, noise, MJX step, replay insertion), the
 acting alone (encoder + actor + exploration), the MJX step alone (zero actions) and the replay insertion alone.
 On an H100 an FS-DDPG training vector step cost ~60 ms beside its 40 updates, 3x DDPG's whole vector step
 (BENCHMARKS.md, session 6): this says which part.
+
+--sync-dir/--sync-count time the chunks of N such processes started together on one GPU
+(`gpu_diagnosis.sh` part 7): each compiles and warms up, then waits until all N are ready, so the timed chunks
+run side by side. A one-seed chunk is launch-bound (BENCHMARKS.md, session 9), so N one-seed runs may share one
+card at little cost each; this measures whether they do.
 """
 
 from __future__ import annotations
@@ -40,6 +45,9 @@ def main(argv=None) -> int:
                         "the replay, points at copies of the replay")
     p.add_argument("--chunk-steps", type=int, default=10, help="vector steps per timed chunk")
     p.add_argument("--chunks-only", action="store_true", help="time only the --chunk-buffers chunks, not the parts")
+    p.add_argument("--sync-dir", default=None, help="with --sync-count: wait here for the other processes before "
+                   "each timed chunk")
+    p.add_argument("--sync-count", type=int, default=1, help="number of processes that meet in --sync-dir")
     p.add_argument("--hlo-out", default=None, help="write each chunk's optimised HLO (gzip) into this folder")
     args = p.parse_args(argv)
     import jax
@@ -90,7 +98,7 @@ def main(argv=None) -> int:
                     hlo_file = pathlib.Path(args.hlo_out) / f"chunk-{algo}-replay{cfg.buffer_size}.hlo.gz"
                     with gzip.open(hlo_file, "wt") as f:
                         f.write(compiled.as_text())
-                state, ms = run_timed(compiled, state, args.chunk_steps)
+                state, ms = run_timed(compiled, state, args.chunk_steps, sync=sync(args, f"{algo}-{size}"))
                 print(f"| {algo} | {name} | {ms:.2f} | {compile_s:.1f} |", flush=True)
             except Exception as e:  # report and go on
                 print(f"| {algo} | {name} | failed: {type(e).__name__}: {str(e)[:200]} | |", flush=True)
@@ -112,10 +120,31 @@ def _ready(out):
     return state
 
 
-def run_timed(compiled, state, iterations: int):
+def sync(args, tag: str):
+    """A function that returns once all --sync-count processes have called it for `tag` (None without --sync-dir)."""
+    if not args.sync_dir or args.sync_count <= 1:
+        return None
+    folder = pathlib.Path(args.sync_dir) / tag
+
+    def wait(timeout_s: float = 600.0):
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / str(os.getpid())).touch()
+        t0 = time.perf_counter()
+        while len(list(folder.iterdir())) < args.sync_count:
+            if time.perf_counter() - t0 > timeout_s:
+                raise TimeoutError(f"only {len(list(folder.iterdir()))} of {args.sync_count} processes reached "
+                                   f"{folder} within {timeout_s:.0f} s")
+            time.sleep(0.05)
+
+    return wait
+
+
+def run_timed(compiled, state, iterations: int, sync=None):
     """Run `compiled` once to warm up, then once timed, each from the previous call's state (its buffers may be
-    donated). Returns (the last state, ms per iteration)."""
+    donated); `sync` (if given) is called between the two. Returns (the last state, ms per iteration)."""
     state = _ready(compiled(state))
+    if sync is not None:
+        sync()
     t0 = time.perf_counter()
     state = _ready(compiled(state))
     return state, (time.perf_counter() - t0) / iterations * 1e3
