@@ -158,7 +158,7 @@ def main(argv=None):
 
     print(f"# Encoder entropy grid search (E12): N = {args.n} inputs in [0, 1], T_sim = {t_sim}, "
           f"k = 1..{kmax}; {len(rows)} parameter sets in {elapsed:.1f} s on {jax.default_backend()}")
-    print(f"grid: " + "; ".join(f"{f} {list(grid[f])}" for f in FIELDS))
+    print("grid: " + "; ".join(f"{f} {list(grid[f])}" for f in FIELDS))
     print(f"tau_syn_inv: largest change of score across its values = {syn_effect:.3g} (unused by direct current)")
     print("\n| rank | score (sum over k) | parameters |\n|---|---|---|")
     for r, i in enumerate(order[:8], 1):

@@ -19,6 +19,8 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
+from jsnn.models import FINAL_EVAL_FILE, METRICS_FILE  # noqa: E402
+
 # The study's headline table (issue 5): mean +- std over 15 episodes of each of 5 best models.
 STUDY = {("halfcheetah", "fsddpg"): (2188, 1158), ("halfcheetah", "ddpg"): (6599, 1007),
          ("hopper", "fsddpg"): (871, 278), ("hopper", "ddpg"): (2910, 456)}
@@ -33,12 +35,12 @@ def read_rows(path: pathlib.Path) -> list[dict]:
 
 def run_summary(run: pathlib.Path) -> dict | None:
     """What one run directory says about itself (None if it has no metrics yet)."""
-    if not (run / "metrics.csv").is_file():
+    if not (run / METRICS_FILE).is_file():
         return None
-    rows = read_rows(run / "metrics.csv")
+    rows = read_rows(run / METRICS_FILE)
     out = {"rows": rows, "steps": max(r["step"] for r in rows), "final": None, "gym": None}
-    if (run / "final_eval.json").is_file():
-        out["final"] = json.loads((run / "final_eval.json").read_text())
+    if (run / FINAL_EVAL_FILE).is_file():
+        out["final"] = json.loads((run / FINAL_EVAL_FILE).read_text())
     if (run / "evaluation.json").is_file():
         out["gym"] = json.loads((run / "evaluation.json").read_text())
     return out

@@ -116,6 +116,7 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
+    from jsnn.models import BOUNDS_FILE
     from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
     out = pathlib.Path(args.out or f"runs/{config.algo}-{config.env}")
@@ -132,7 +133,7 @@ def main(argv=None) -> int:
     if config.algo == "fsddpg":
         if args.bounds:
             bounds = load_bounds(args.bounds)
-        elif not (args.resume and (out / "bounds.npz").is_file()):
+        elif not (args.resume and (out / BOUNDS_FILE).is_file()):
             print("FS-DDPG needs the encoder's observation bounds (SPEC E11) from a trained DDPG run:\n"
                   f"  python experiments/train.py --env {config.env} --algo ddpg --out runs/ddpg-{config.env}\n"
                   f"  python experiments/train.py --env {config.env} --bounds runs/ddpg-{config.env}",

@@ -41,11 +41,14 @@ Params = Any
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parent.parent
 MODELS_DIR = REPO_ROOT / "models"
+# a run directory's files (written by jsnn.run, read here and by the experiments)
 CONFIG_FILE = "config.json"
 BOUNDS_FILE = "bounds.npz"
 BEST_DIR = "best"
+METRICS_FILE = "metrics.csv"
+FINAL_EVAL_FILE = "final_eval.json"
 # small files copied along with the required ones when they exist
-EXTRA_FILES = ("final_eval.json", "evaluation.json", "observed_bounds.npz")
+EXTRA_FILES = (FINAL_EVAL_FILE, "evaluation.json", "observed_bounds.npz")
 _SEED_DIR = re.compile(r"^seed_(\d+)$")
 
 

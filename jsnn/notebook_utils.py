@@ -34,6 +34,8 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
+from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE
+
 TINY_ENV_VAR = "JSNN_NOTEBOOK_TINY"
 GL_BACKENDS = ("egl", "osmesa")
 
@@ -74,7 +76,7 @@ def quickstart_config(tiny: bool, algo: str = "fsddpg", **changes):
 def shipped_model_dir(env_name: str, algo: str) -> Optional[pathlib.Path]:
     """models/<env>-<algo> of the repository when it holds a loadable-looking model, else None."""
     d = repo_root() / "models" / f"{env_name}-{algo}"
-    return d if (d / "config.json").is_file() and (d / "best").is_dir() else None
+    return d if (d / CONFIG_FILE).is_file() and (d / BEST_DIR).is_dir() else None
 
 
 def random_policy_bounds(env_name: str, steps: int = 2000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +108,7 @@ def find_bounds(env_name: str, steps: int = 2000, seed: int = 0) -> tuple[tuple[
     from jsnn.run import load_bounds
 
     d = shipped_model_dir(env_name, "ddpg")
-    if d is not None and (d / "bounds.npz").is_file():
+    if d is not None and (d / BOUNDS_FILE).is_file():
         return load_bounds(d), f"E11 bounds of the shipped DDPG model {d}"
     return random_policy_bounds(env_name, steps, seed), (
         f"stand-in bounds: observation min/max of a {steps}-step random-policy rollout (no models/{env_name}-ddpg)")
@@ -159,13 +161,13 @@ def train_with_live_curve(config, out_dir, bounds=None, *, refresh_s: float = 2.
 
     while worker.is_alive():
         worker.join(refresh_s)
-        rows = _read_rows(out / "metrics.csv")
+        rows = _read_rows(out / METRICS_FILE)
         if len(rows) > shown:
             shown = len(rows)
             redraw(rows)
     if "error" in box:
         raise box["error"]
-    rows = _read_rows(out / "metrics.csv")
+    rows = _read_rows(out / METRICS_FILE)
     if rows:
         redraw(rows)
     return box["result"]
@@ -401,9 +403,9 @@ def notebook_models(env_name: str, tiny: bool, run_dir="runs/robustness-notebook
     run_dir = pathlib.Path(run_dir)
     cfg = quickstart_config(tiny) if tiny else quickstart_config(False, env=env_name)
     quick = pathlib.Path("runs") / f"quickstart-{cfg.algo}-{cfg.env}"  # the quickstart notebook's run
-    if not (run_dir / "final_eval.json").is_file() and (quick / "final_eval.json").is_file():
+    if not (run_dir / FINAL_EVAL_FILE).is_file() and (quick / FINAL_EVAL_FILE).is_file():
         run_dir = quick
-    if not (run_dir / "final_eval.json").is_file():
+    if not (run_dir / FINAL_EVAL_FILE).is_file():
         from jsnn.run import train_run
 
         bounds, source = find_bounds(cfg.env)

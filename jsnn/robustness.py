@@ -49,7 +49,7 @@ import json
 import math
 import pathlib
 import warnings
-from typing import Any, Iterable, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence
 
 import jax
 import jax.numpy as jnp

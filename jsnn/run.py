@@ -26,10 +26,10 @@ import numpy as np
 from jsnn import config as config_lib
 from jsnn import sharding
 from jsnn.agents import make_agent
-from jsnn.checkpoint import CheckpointDir, CheckpointError, atomic_directory, atomic_write_text, save_pytree
+from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
-from jsnn.models import BOUNDS_FILE
+from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE
 from jsnn.train import make_train, with_matmul_precision
 
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
@@ -79,7 +79,7 @@ def make_env(config: TrainConfig, num_envs: int | None = None):
 
 def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force: bool) -> None:
     """Refuse to mix runs: an existing directory with another config needs --force; --resume needs a run."""
-    cfg_file = out / "config.json"
+    cfg_file = out / CONFIG_FILE
     if cfg_file.is_file():
         existing = json.loads(cfg_file.read_text())
         if existing != config.to_dict() and not force:
@@ -352,7 +352,7 @@ def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
     """best/seed_<k>/: each seed's best actor so far (small files; rewritten after every evaluation group, so a
     run stopped early, or a machine lost with its checkpoints, still leaves its best models beside the metrics)."""
     for s in range(seeds):
-        save_pytree(out / "best" / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
+        save_pytree(out / BEST_DIR / f"seed_{s}", jax.tree.map(lambda x: x[s], best_actor))
 
 
 def _write_progress(out: pathlib.Path, config: TrainConfig, host: dict[str, Any]) -> None:
@@ -373,7 +373,7 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
     from jsnn.models import ModelLoadError, load_models
 
     out = pathlib.Path(out_dir)
-    if not (out / "config.json").is_file():
+    if not (out / CONFIG_FILE).is_file():
         raise RunDirError(f"{out} is not a training run directory (no config.json)")
     latest = CheckpointDir(out).latest()
     if latest is not None:
@@ -385,9 +385,9 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
     config = models.config
     if models.seed_ids != tuple(range(config.seeds)):
         raise RunDirError(f"{out}/best holds seeds {list(models.seed_ids)}, the config has {config.seeds}")
-    if not (out / "metrics.csv").is_file():
+    if not (out / METRICS_FILE).is_file():
         raise RunDirError(f"{out} has no metrics.csv, so the best models' steps are unknown")
-    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    rows = list(csv.DictReader((out / METRICS_FILE).open()))
     host: dict[str, Any] = {"best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
                             "wall_seconds": None}
     for r in rows:
@@ -425,7 +425,7 @@ def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathli
         "wall_seconds": host["wall_seconds"], "device": jax.devices()[0].device_kind,
         **(extra or {}),
     }
-    atomic_write_text(out / "final_eval.json", json.dumps(final, indent=2) + "\n")
+    atomic_write_text(out / FINAL_EVAL_FILE, json.dumps(final, indent=2) + "\n")
     stats = {k: np.asarray(v) for k, v in summarise_bounds(res).items()}
     if config.algo == "ddpg":
         save_bounds(out / BOUNDS_FILE, **stats)
@@ -447,7 +447,7 @@ def _write_metrics(out: pathlib.Path, rows: list[dict[str, Any]]) -> None:
     w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()
     w.writerows(rows)
-    atomic_write_text(out / "metrics.csv", buf.getvalue())
+    atomic_write_text(out / METRICS_FILE, buf.getvalue())
 
 
 def _plot_learning_curve(out: pathlib.Path, rows: list[dict[str, Any]], config: TrainConfig) -> None:
@@ -520,7 +520,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         raise RunDirError("merge_runs needs at least two run directories")
     configs, bounds, finals = [], [], []
     for d in runs:
-        for name in ("config.json", "final_eval.json", "metrics.csv"):
+        for name in (CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE):
             if not (d / name).is_file():
                 raise RunDirError(f"{d} has no {name}: only finished runs can be merged (finish or finalize it)")
         try:
@@ -528,7 +528,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
             bounds.append(read_bounds(d, required=configs[-1].algo == "fsddpg"))
         except ModelLoadError as e:
             raise RunDirError(str(e)) from None
-        finals.append(json.loads((d / "final_eval.json").read_text()))
+        finals.append(json.loads((d / FINAL_EVAL_FILE).read_text()))
 
     def protocol(c: TrainConfig) -> dict[str, Any]:
         return {k: v for k, v in c.to_dict().items() if k not in ("seed", "seeds") + EXECUTION_FIELDS}
@@ -556,11 +556,11 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         for d, c, final in zip(runs, configs, finals):
             offset = k
             for s, best in seed_dirs(d):
-                shutil.copytree(best, tmp / "best" / f"seed_{offset + s}")
+                shutil.copytree(best, tmp / BEST_DIR / f"seed_{offset + s}")
                 sources.append({"seed": offset + s, "run": str(d), "run_seed": s, "config_seed": c.seed,
                                 **{f: getattr(c, f) for f in EXECUTION_FIELDS}})
             k = offset + c.seeds
-            for r in csv.DictReader((d / "metrics.csv").open()):
+            for r in csv.DictReader((d / METRICS_FILE).open()):
                 rows.append({**r, "seed": str(offset + int(r["seed"]))})
             for key in per_seed:
                 merged_final[key] += final[key]
@@ -572,12 +572,12 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
             if any(key in f for f in finals):
                 merged_final[key] = [f.get(key) for f in finals]
         merged_config = configs[0].replace(seeds=k, seed=min(seeds))
-        config_lib.save(merged_config, tmp / "config.json")
+        config_lib.save(merged_config, tmp / CONFIG_FILE)
         if (runs[0] / BOUNDS_FILE).is_file():
             shutil.copy2(runs[0] / BOUNDS_FILE, tmp / BOUNDS_FILE)
         rows.sort(key=lambda r: (int(r["step"]), int(r["seed"])))
         _write_metrics(tmp, rows)
-        atomic_write_text(tmp / "final_eval.json", json.dumps(merged_final, indent=2) + "\n")
+        atomic_write_text(tmp / FINAL_EVAL_FILE, json.dumps(merged_final, indent=2) + "\n")
         atomic_write_text(tmp / MERGE_FILE, json.dumps(sources, indent=2) + "\n")
     print(f"merged {len(runs)} runs ({k} seeds) into {out}: {merged_final['mean']:.1f} +- {merged_final['std']:.1f}")
     return out
