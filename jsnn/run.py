@@ -507,9 +507,10 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     config.json (seeds = their total), best/seed_<k> renumbered 0.. in the order given, bounds.npz,
     metrics.csv (seed column renumbered), final_eval.json (per-seed lists joined; mean and std over all
     episodes) and merged_from.json (source run and seed of each k). The runs must have identical configs
-    except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s, the
-    same bounds, and a final evaluation; the merged directory is what evaluate.py, jsnn.models export and the
-    robustness tools take."""
+    except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s and a
+    final evaluation; FS-DDPG runs must share their encoder bounds, while DDPG runs' bounds (E11, over each
+    run's best-model rollouts) are joined into those of all the rollouts (`union_bounds`). The merged
+    directory is what evaluate.py, jsnn.models export and the robustness tools take."""
     import shutil
 
     from jsnn.models import ModelLoadError, read_bounds, read_config, seed_dirs
@@ -573,13 +574,29 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
                 merged_final[key] = [f.get(key) for f in finals]
         merged_config = configs[0].replace(seeds=k, seed=min(seeds))
         config_lib.save(merged_config, tmp / CONFIG_FILE)
-        if (runs[0] / BOUNDS_FILE).is_file():
-            shutil.copy2(runs[0] / BOUNDS_FILE, tmp / BOUNDS_FILE)
+        if configs[0].algo == "fsddpg" or any(b is None for b in bounds):
+            if (runs[0] / BOUNDS_FILE).is_file():
+                shutil.copy2(runs[0] / BOUNDS_FILE, tmp / BOUNDS_FILE)
+        else:
+            steps = [int(np.sum(f["lengths"])) for f in finals]
+            save_bounds(tmp / BOUNDS_FILE, **union_bounds(bounds, steps))
         rows.sort(key=lambda r: (int(r["step"]), int(r["seed"])))
         _write_metrics(tmp, rows)
         atomic_write_text(tmp / FINAL_EVAL_FILE, json.dumps(merged_final, indent=2) + "\n")
         atomic_write_text(tmp / MERGE_FILE, json.dumps(sources, indent=2) + "\n")
     print(f"merged {len(runs)} runs ({k} seeds) into {out}: {merged_final['mean']:.1f} +- {merged_final['std']:.1f}")
+    return out
+
+
+def union_bounds(bounds: list[dict[str, np.ndarray]], steps: list[int]) -> dict[str, np.ndarray]:
+    """The E11 bounds (and E19's mean |S|) of several sets of rollouts from theirs: per dimension the smallest
+    s_min, the largest s_max, and mean_abs averaged with each set's number of observed steps as its weight
+    (`steps`, the sum of its episode lengths: jsnn.evaluate counts one observation per live step)."""
+    out = {"s_min": np.min([b["s_min"] for b in bounds], axis=0), "s_max": np.max([b["s_max"] for b in bounds], axis=0)}
+    if all("mean_abs" in b for b in bounds):
+        w = np.asarray(steps, np.float64)
+        weighted = np.sum([wi * b["mean_abs"] for wi, b in zip(w, bounds)], axis=0)
+        out["mean_abs"] = (weighted / w.sum()).astype(np.float32)
     return out
 
 

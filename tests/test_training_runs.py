@@ -275,9 +275,40 @@ def test_reproduce_script_seed_by_seed(tmp_path, parallel):
     merged = json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "final_eval.json").read_text())
     assert merged["returns"] == finals[0]["returns"] + finals[1]["returns"]
     assert json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "config.json").read_text())["seeds"] == 2
+    # DDPG's bounds (E11) of the joined run: those of both seeds' rollouts
+    with np.load(tmp_path / "models" / "inverted_pendulum-ddpg" / "bounds.npz") as b:
+        lows = [np.load(p / "bounds.npz")["s_min"] for p in parts]
+        np.testing.assert_array_equal(b["s_min"], np.minimum(*lows))
     assert "protocol done for inverted_pendulum" in done.stdout
     # side by side, each seed's output is labelled with it
     assert ("[seed 1] " in done.stdout + done.stderr) == (parallel == "2")
+
+
+def test_union_bounds_equals_bounds_of_all_rollouts():
+    """Merged DDPG runs' bounds (run.union_bounds) are those summarise_bounds gives for all their rollouts
+    together: per-dimension min / max, and mean |S| over every observed step (episodes of unequal length)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jsnn.evaluate import EpisodeResult, summarise_bounds
+    from jsnn.run import union_bounds
+
+    rng = np.random.default_rng(0)
+    d, parts = 5, []
+    for episodes in (3, 7):
+        length = rng.integers(1, 50, size=episodes)
+        parts.append(EpisodeResult(episode_return=jnp.zeros(episodes), length=jnp.asarray(length),
+                                   obs_min=jnp.asarray(rng.normal(-2, 1, (episodes, d))),
+                                   obs_max=jnp.asarray(rng.normal(2, 1, (episodes, d))),
+                                   obs_abs_sum=jnp.asarray(rng.uniform(0, 3, (episodes, d)) * length[:, None]),
+                                   obs_count=jnp.asarray(length)))
+    together = jax.tree.map(lambda *x: jnp.concatenate(x), *parts)
+    want = {k: np.asarray(v) for k, v in summarise_bounds(together).items()}
+    got = union_bounds([{k: np.asarray(v) for k, v in summarise_bounds(r).items()} for r in parts],
+                       [int(np.sum(r.length)) for r in parts])
+    assert got.keys() == want.keys()
+    for k in want:
+        np.testing.assert_allclose(got[k], want[k], rtol=1e-6, err_msg=k)
 
 
 def test_merge_runs_joins_single_seed_runs(tmp_path):
