@@ -34,3 +34,23 @@ def test_collapse_rate_counts_pinned_seeds_at_the_step(tmp_path, capsys):
     assert collapse_rate.main([str(tmp_path / "run"), "--step", "5000"]) == 2
     assert "no evaluation at step 5000" in capsys.readouterr().err
     assert collapse_rate.main([str(tmp_path / "missing")]) == 2
+
+
+def test_compare_runs_tabulates_shared_steps_and_per_seed_summaries(tmp_path, capsys):
+    import compare_runs
+
+    _metrics(tmp_path / "a", [dict(step=s, seed=k, eval_return_mean=r, **{"actor/saturation": 0.5})
+                              for s, k, r in [(10, 0, 1.0), (10, 1, 3.0), (20, 1, 7.0), (20, 0, 5.0), (30, 0, 9.0)]])
+    _metrics(tmp_path / "b", [dict(step=s, seed=0, eval_return_mean=r, **{"actor/saturation": 0.5})
+                              for s, r in [(10, 2.0), (20, 4.0)]])
+    assert compare_runs.main([str(tmp_path / "a"), str(tmp_path / "b"), "--names", "A", "B"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "| step | A | B |"
+    # step 30 is A's only: left out; at 20, A's seeds (by seed: 5, 7) -> 6 +- 1
+    assert out[2:4] == ["| 10 | 2 +- 1 | 2 +- 0 |", "| 20 | 6 +- 1 | 4 +- 0 |"]
+    # A per seed over steps 10, 20: seed 0 (1+5)/2 = 3, seed 1 (3+7)/2 = 5 -> 4 +- 1; best 5 and 7 -> 6 +- 1
+    assert out[4].endswith("| 4 +- 1 | 3 +- 0 |") and out[5].endswith("| 6 +- 1 | 4 +- 0 |")
+    assert out[6] == "| seeds | 2 | 1 |"
+    assert compare_runs.main([str(tmp_path / "a"), str(tmp_path / "missing")]) == 2
+    assert "no metrics.csv" in capsys.readouterr().err
+    assert compare_runs.main([str(tmp_path / "a"), "--names", "A", "B"]) == 2
