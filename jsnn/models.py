@@ -11,7 +11,7 @@ Layout read (what `jsnn.run.train_run` writes; a shipped model is the same minus
     bounds.npz         s_min, s_max[, mean_abs]  (required for FS-DDPG: the encoder bounds of E11)
     best/seed_<k>/     orbax checkpoint of seed k's best actor parameters (jsnn.checkpoint.save_pytree)
 
-`export_models(run_dir, dest)` copies exactly those (plus final_eval.json / evaluation.json /
+`export_models(run_dir, dest)` copies exactly those (plus final_eval.json / evaluation.json / merged_from.json /
 observed_bounds.npz where present, all small) into `models/<robot>-<agent>/`. Regenerate a shipped model with
 
     python -m jsnn.models export runs/fsddpg-hopper models/hopper-fsddpg [--overwrite]
@@ -47,8 +47,9 @@ BOUNDS_FILE = "bounds.npz"
 BEST_DIR = "best"
 METRICS_FILE = "metrics.csv"
 FINAL_EVAL_FILE = "final_eval.json"
+MERGE_FILE = "merged_from.json"  # which run (and seed) each seed of a merged run came from (jsnn.run.merge_runs)
 # small files copied along with the required ones when they exist
-EXTRA_FILES = (FINAL_EVAL_FILE, "evaluation.json", "observed_bounds.npz")
+EXTRA_FILES = (FINAL_EVAL_FILE, "evaluation.json", "observed_bounds.npz", MERGE_FILE)
 _SEED_DIR = re.compile(r"^seed_(\d+)$")
 
 

@@ -29,7 +29,7 @@ from jsnn.agents import make_agent
 from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
-from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE
+from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, MERGE_FILE, METRICS_FILE
 from jsnn.train import make_train, with_matmul_precision
 
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
@@ -498,7 +498,6 @@ def _progress(total: int, initial: int):
 
 
 # ---------------------------------------------------------------------------------------------- merging
-MERGE_FILE = "merged_from.json"  # which run (and seed) each seed of a merged run came from
 
 
 def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, *, force: bool = False) -> pathlib.Path:
