@@ -13,7 +13,7 @@ set -uo pipefail
 cd "$(dirname "$0")/../.."
 out=${OUT:-/tmp/device-out}/diagnosis.txt
 mkdir -p "$(dirname "$out")"
-parts=" ${JSNN_DIAG_PARTS:-1 2 3 4 5 6 7} "
+parts=" ${JSNN_DIAG_PARTS:-1 2 3 4 5 6 7 8} "
 want() { [[ $parts == *" $1 "* ]]; }
 part() { local limit=$1; shift; echo "=== $* (limit ${limit}s)" | tee -a "$out"; timeout "$limit" "$@" 2>&1 \
   | grep -v "^WARNING\|Failed to import\|warn(" | tee -a "$out"; }
@@ -52,11 +52,24 @@ side_by_side() {
       JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jsnn-xla-cache} \
       timeout 150 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
       --chunk-steps 20 --chunks-only --sync-dir "$sync" --sync-count "$n" ${JSNN_DIAG_QUICK:+--quick} 2>&1 \
-      | grep "^|" | sed "s/^/[$n procs, #$k] /" | tee -a "$out" &
+      | grep -E "^\||JAX" | sed "s/^/[$n procs, #$k] /" | tee -a "$out" &
   done
   wait
 }
 if want 7; then
   for n in ${JSNN_DIAG_PROCS:-2 4}; do side_by_side "$n"; done
+fi
+# 8. regression check: the one-seed chunk of part 4 at this tree, then at an older one (default .old-tree/, git-ignored:
+# `mkdir .old-tree && git archive REV | tar -x -C .old-tree`, named in the call's carry). Session 10's H200 took
+# 449.58 ms per vector step where session 9's H100 took 45.85 with the code before 35297aa (layer diagnostics moved)
+old=${JSNN_DIAG_OLD_TREE:-.old-tree}
+if want 8; then
+  probe=(--algos fsddpg --seeds 1 --chunk-buffers 0 --chunk-steps 10 --chunks-only ${JSNN_DIAG_QUICK:+--quick})
+  part 150 python3 experiments/diagnose/vector_step_probe.py "${probe[@]}"
+  if [[ -d $old ]]; then  # the old script puts its own tree first on sys.path
+    part 150 python3 "$old/experiments/diagnose/vector_step_probe.py" "${probe[@]}"
+  else
+    echo "part 8: no $old (see the comment above part 8)" | tee -a "$out"
+  fi
 fi
 exit 0
