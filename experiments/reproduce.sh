@@ -19,8 +19,8 @@
 # seed_<k>/), one after another, then joins them into runs/<algo>-<robot> (python -m jsnn.models merge): for a
 # run of all seeds that does not fit one machine lease, whose replay cannot outlive it (BENCHMARKS.md). Every
 # command then finishes one seed (or more) for good. JSNN_PARALLEL=K (default 1) runs up to K of those one-seed
-# runs at once, as K processes sharing the card (each given 0.85/K of its memory): a one-seed run is
-# launch-bound, so K of them may take little longer than one (gpu_diagnosis.sh part 7 measures it).
+# runs at once, as K processes sharing the card (each given 0.85/K of its memory). Measured on an H200 (session 10,
+# BENCHMARKS.md): 2 processes each ran 2.17x slower than one alone (time-sliced), so it gains nothing there.
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
 shift
