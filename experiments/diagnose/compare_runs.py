@@ -5,7 +5,8 @@ noisy than any single evaluation) and each seed's best evaluation.
     python experiments/diagnose/compare_runs.py RUN [RUN ...] [--every 50000] [--names NAME ...]
 
 E.g. whether the 40-environment layout (train.py --layout gpu) learns HalfCheetah DDPG as the study's one
-environment per seed does (RESULTS.md):
+environment per seed does (RESULTS.md; ~2 h per run on a 2-core CPU, where 5 seeds x 150k steps is 750k seed-steps
+at ~100 per second and core; a few minutes on a GPU):
 
     python experiments/train.py --env halfcheetah --algo ddpg --seeds 5 --steps 150000 --set buffer_size=150000 \\
         --set eval_group=5 --out runs/diag-hc-layout/envs1
