@@ -2,7 +2,7 @@
 
     python experiments/diagnose/vector_step_probe.py [--algos fsddpg ddpg] [--envs-per-seed 40] [--seeds 5]
         [--steps 50] [--chunk-buffers 0 100000] [--chunk-steps 10] [--hlo-out DIR]
-        [--chunks-only] [--quick] [--sync-dir DIR --sync-count N]
+        [--chunks-only] [--quick] [--neuron-kernel {scan,pallas}] [--sync-dir DIR --sync-count N]
 
 Each part runs as a jitted lax.scan of --steps iterations over all seeds (vmapped), on the full-size preset of each
 agent (Hopper; FS-DDPG with placeholder bounds): the vector step (act, noise, MJX step, replay insertion), the
@@ -45,6 +45,8 @@ def main(argv=None) -> int:
                         "the replay, points at copies of the replay")
     p.add_argument("--chunk-steps", type=int, default=10, help="vector steps per timed chunk")
     p.add_argument("--chunks-only", action="store_true", help="time only the --chunk-buffers chunks, not the parts")
+    p.add_argument("--neuron-kernel", choices=["scan", "pallas"], default=None,
+                   help="the spiking layers' kernel (default: the machine's, jsnn.neurons.host_kernel)")
     p.add_argument("--sync-dir", default=None, help="with --sync-count: wait here for the other processes before "
                    "each timed chunk")
     p.add_argument("--sync-count", type=int, default=1, help="number of processes that meet in --sync-dir")
@@ -56,7 +58,8 @@ def main(argv=None) -> int:
     from jsnn.replay import Transition, replay_add
 
     print(f"{jax.devices()[0].device_kind}, JAX {jax.__version__}; {args.seeds} seeds x {args.envs_per_seed} envs; "
-          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}", flush=True)
+          f"neuron kernel {args.neuron_kernel or 'the machine default'}; XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}",
+          flush=True)
     print("| agent | part | ms per vector step (all seeds) | compile s |\n|---|---|---|---|", flush=True)
     for algo in args.algos:
         extra = QUICK if args.quick else []
@@ -163,7 +166,8 @@ def build(algo: str, extra: list[str], args):
     from jsnn.train import make_train
 
     cfg = config_lib.load(algo, "hopper", overrides=[f"envs_per_seed={args.envs_per_seed}", f"seeds={args.seeds}",
-                                                     f"neuron_kernel={host_kernel()}"] + extra, preset=True)
+                                                     f"neuron_kernel={args.neuron_kernel or host_kernel()}"] + extra,
+                             preset=True)
     env, batched = make_env(cfg)
     n = env.observation_size
     bounds = (np.full(n, -1.0, np.float32), np.full(n, 1.0, np.float32)) if algo == "fsddpg" else None
