@@ -60,8 +60,9 @@ if want 7; then
   for n in ${JSNN_DIAG_PROCS:-2 4}; do side_by_side "$n"; done
 fi
 # 8. regression check: the one-seed chunk of part 4 at this tree (fused Pallas kernels, then the scan), then at an
-# older tree (default .old-tree/, git-ignored: `mkdir .old-tree && git archive REV | tar -x -C .old-tree`, named in the call's carry). Session 10's H200 took
-# 449.58 ms per vector step where session 9's H100 took 45.85 with the code before 35297aa (layer diagnostics moved)
+# older tree (default .old-tree/, git-ignored: `mkdir .old-tree && git archive REV | tar -x -C .old-tree`, named in
+# the call's carry). Session 10's H200 took 449.58 ms per vector step where session 9's H100 took 45.85 with the
+# code before 35297aa (layer diagnostics moved)
 old=${JSNN_DIAG_OLD_TREE:-.old-tree}
 if want 8; then
   probe=(--algos fsddpg --seeds 1 --chunk-buffers 0 --chunk-steps 10 --chunks-only ${JSNN_DIAG_QUICK:+--quick})
