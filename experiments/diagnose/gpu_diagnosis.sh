@@ -20,6 +20,10 @@ part() { local limit=$1; shift; echo "=== $* (limit ${limit}s)" | tee -a "$out";
 graphs="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 graphs+=" --xla_gpu_graph_min_graph_size=1"
 nvidia-smi --query-gpu=name,memory.used --format=csv,noheader | tee -a "$out"
+# the whole card or a MIG slice, and its clocks (a slowdown of the same program between cards starts here)
+{ nvidia-smi -L; nvidia-smi --query-gpu=mig.mode.current,clocks.sm,clocks.max.sm,clocks.mem,power.limit \
+  --format=csv; python3 -c "import jax, jaxlib; print('jax', jax.__version__, 'jaxlib', jaxlib.__version__)"; } 2>&1 \
+  | tee -a "$out"
 # 1. bytes an update moves (bandwidth floor), 1 and 5 seeds: compiled only
 want 1 && part 50 python3 experiments/diagnose/update_bytes.py --seeds 1 5
 # 2. the update alone, 5 seeds, both schedules
