@@ -34,7 +34,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE
+from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE, MODELS_DIR
 
 TINY_ENV_VAR = "JSNN_NOTEBOOK_TINY"
 GL_BACKENDS = ("egl", "osmesa")
@@ -55,10 +55,6 @@ def tiny_mode() -> bool:
     return os.environ.get(TINY_ENV_VAR, "").strip().lower() in ("1", "true", "yes", "on")
 
 
-def repo_root() -> pathlib.Path:
-    return pathlib.Path(__file__).resolve().parent.parent
-
-
 # ---------------------------------------------------------------------------------------------- configs
 def quickstart_config(tiny: bool, algo: str = "fsddpg", **changes):
     """The notebooks' training config: the Hopper preset shortened (SHORT_OVERRIDES), or TINY_OVERRIDES."""
@@ -75,7 +71,7 @@ def quickstart_config(tiny: bool, algo: str = "fsddpg", **changes):
 # ---------------------------------------------------------------------------------------------- models and bounds
 def shipped_model_dir(env_name: str, algo: str) -> Optional[pathlib.Path]:
     """models/<env>-<algo> of the repository when it holds a loadable-looking model, else None."""
-    d = repo_root() / "models" / f"{env_name}-{algo}"
+    d = MODELS_DIR / f"{env_name}-{algo}"
     return d if (d / CONFIG_FILE).is_file() and (d / BEST_DIR).is_dir() else None
 
 

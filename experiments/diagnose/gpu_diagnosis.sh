@@ -48,11 +48,12 @@ want 6 && part 50 python3 experiments/diagnose/kernel_probe.py --kernels pallas 
 # JSNN_DIAG_PROCS (default "2 4"); compiled programs are shared through the XLA cache; JSNN_DIAG_QUICK=1: tiny
 # networks (a CPU check of this part)
 side_by_side() {
-  local n=$1 sync k
+  local n=$1 sync k share
   sync=$(mktemp -d)
+  share=$(python3 -c "print(round(0.8 / $n, 3))")
   echo "=== $n one-seed chunks side by side (limit 150s each)" | tee -a "$out"
   for ((k = 0; k < n; k++)); do
-    XLA_PYTHON_CLIENT_MEM_FRACTION=$(python3 -c "print(round(0.8 / $n, 3))") \
+    XLA_PYTHON_CLIENT_MEM_FRACTION=$share \
       JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jsnn-xla-cache} \
       timeout 150 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --seeds 1 --chunk-buffers 0 \
       --chunk-steps 20 --chunks-only --sync-dir "$sync" --sync-count "$n" ${JSNN_DIAG_QUICK:+--quick} 2>&1 \
