@@ -5,6 +5,10 @@ For each robot and batch size B: random actions, ``steps`` control steps inside 
 excluded) with ``block_until_ready``; then the same batch stepping a grid of ``--variants`` physics
 variants (torso-mass factors, a batched mjx.Model). Also Gymnasium's CPU env (one env) for comparison.
 
+Every row's program is traced first, then all are compiled ``--compile-threads`` at a time (XLA's compile
+runs outside Python's lock; tracing does not), then each is timed: on a GPU each program takes ~30 s to
+compile, so the default table's 20 programs would otherwise spend 10 minutes compiling one after the other.
+
     python experiments/bench_envs.py                       # GPU: batches 1 16 1024 4096 16384
     python experiments/bench_envs.py --quick               # CPU smoke run
     python experiments/bench_envs.py --batches 1 1024 --robots hopper --steps 200
@@ -13,6 +17,9 @@ variants (torso-mass factors, a batched mjx.Model). Also Gymnasium's CPU env (on
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
+import dataclasses
+import os
 import time
 import warnings
 
@@ -22,11 +29,32 @@ import numpy as np
 import envs
 
 
-def bench_mjx(env, batch, steps, model=None):
+@dataclasses.dataclass
+class Program:
+    """One row's rollout (``steps`` random-action steps of ``batch`` environments), traced; `compile` compiles it
+    and makes its start state (thread-safe: several programs compile at once)."""
+
+    batch: int
+    steps: int
+    lowered: object  # jax.stages.Lowered of (state, key) -> (state, key)
+    reset: object  # key -> state, jitted
+    run: object = None  # jax.stages.Compiled
+    state: object = None
+    compile_s: float = float("nan")
+
+    def compile(self) -> "Program":
+        t0 = time.perf_counter()
+        self.run = self.lowered.compile()
+        self.compile_s = time.perf_counter() - t0
+        self.state = self.reset(jax.random.PRNGKey(0))
+        return self
+
+
+def lower_mjx(env, batch, steps, model=None) -> Program:
+    """Trace ``steps`` random-action steps of ``batch`` environments (of the batched ``model`` if given)."""
     benv = envs.BatchedEnv(env, batch, episode_length=1000, model=model)
     lo, hi = env.action_range
 
-    @jax.jit
     def run(state, key):
         def body(carry, _):
             state, key = carry
@@ -37,14 +65,22 @@ def bench_mjx(env, batch, steps, model=None):
         (state, key), _ = jax.lax.scan(body, (state, key), None, length=steps)
         return state, key
 
-    state = jax.jit(benv.reset)(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(0)
+    return Program(batch, steps, jax.jit(run).lower(jax.eval_shape(benv.reset, key), key), jax.jit(benv.reset))
+
+
+def time_mjx(program: Program) -> float:
+    """Env-steps/s of one call of ``program`` after a warm-up call."""
+    state, key = jax.block_until_ready(program.run(program.state, jax.random.PRNGKey(1)))
     t0 = time.perf_counter()
-    state, key = jax.block_until_ready(run(state, jax.random.PRNGKey(1)))  # compile + warm-up
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    jax.block_until_ready(run(state, key))
-    elapsed = time.perf_counter() - t0
-    return batch * steps / elapsed, compile_s
+    jax.block_until_ready(program.run(state, key))
+    return program.batch * program.steps / (time.perf_counter() - t0)
+
+
+def bench_mjx(env, batch, steps, model=None):
+    """(env-steps/s, compile s) of one batch: `lower_mjx`, compile, `time_mjx`."""
+    program = lower_mjx(env, batch, steps, model).compile()
+    return time_mjx(program), program.compile_s
 
 
 def bench_gymnasium(gym_id, steps):
@@ -65,6 +101,12 @@ def bench_gymnasium(gym_id, steps):
     return steps / elapsed
 
 
+def torso_mass_grid(env, variants: int):
+    """The physics-variant rows' batched model: ``variants`` torso-mass factors from 0.5 to 2 (E22)."""
+    grid = np.geomspace(0.5, 2.0, variants)
+    return envs.make_batched_model(env, [envs.PhysicsVariant(torso_mass=float(c)) for c in grid])
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--robots", nargs="+", default=["hopper", "halfcheetah"])
@@ -73,30 +115,46 @@ def main(argv=None):
     parser.add_argument("--variants", type=int, default=64, help="physics variants in the grid runs")
     parser.add_argument("--gym-steps", type=int, default=5000)
     parser.add_argument("--no-variants", action="store_true", help="skip the physics-variant runs")
+    parser.add_argument("--compile-threads", type=int, default=min(16, os.cpu_count() or 1),
+                        help="programs compiled at once (default: the CPU count, at most 16)")
     parser.add_argument("--quick", action="store_true", help="CPU smoke run: small batches and steps")
     args = parser.parse_args(argv)
     if args.quick:
         args.batches, args.steps, args.variants, args.gym_steps = [16], 20, 4, 500
+    bad = [b for b in args.batches if b < 1] + ([args.variants] if args.variants < 1 else [])
+    if bad or args.steps < 1 or args.compile_threads < 1:
+        parser.error("--batches, --steps, --variants and --compile-threads must be positive integers")
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
           f"steps per call {args.steps}\n")
+    robots = {name: envs.make(name) for name in args.robots}
+    programs = {}  # (robot, batch, with physics variants) -> Program
+    t0 = time.perf_counter()
+    for name, env in robots.items():
+        model = None if args.no_variants else torso_mass_grid(env, args.variants)
+        for b in args.batches:
+            programs[name, b, False] = lower_mjx(env, b, args.steps)
+            if model is not None and b % args.variants == 0:
+                programs[name, b, True] = lower_mjx(env, b, args.steps, model)
+    t1 = time.perf_counter()
+    with concurrent.futures.ThreadPoolExecutor(args.compile_threads) as pool:
+        list(pool.map(Program.compile, programs.values()))
+    print(f"{len(programs)} programs traced in {t1 - t0:.1f} s, compiled in {time.perf_counter() - t1:.1f} s "
+          f"({args.compile_threads} at a time; compile s below: each program's own, overlapping)\n")
+
     print("| robot | batch | env-steps/s | with %d physics variants | compile s |" % args.variants)
     print("|---|---:|---:|---:|---:|")
-    for name in args.robots:
-        env = envs.make(name)
+    for name, env in robots.items():
         for b in args.batches:
-            sps, comp = bench_mjx(env, b, args.steps)
-            var = "-"
-            if not args.no_variants and b % args.variants == 0:
-                grid = np.geomspace(0.5, 2.0, args.variants)
-                model = envs.make_batched_model(env, [envs.PhysicsVariant(torso_mass=float(c))
-                                                      for c in grid])
-                vsps, _ = bench_mjx(env, b, args.steps, model=model)
-                var = f"{vsps:,.0f}"
-            elif not args.no_variants:
+            plain = programs[name, b, False]
+            if (name, b, True) in programs:
+                var = f"{time_mjx(programs[name, b, True]):,.0f}"
+            elif args.no_variants:
+                var = "-"
+            else:
                 var = f"(batch < {args.variants})" if b < args.variants else "(not a multiple)"
-            print(f"| {name} | {b} | {sps:,.0f} | {var} | {comp:.1f} |", flush=True)
+            print(f"| {name} | {b} | {time_mjx(plain):,.0f} | {var} | {plain.compile_s:.1f} |", flush=True)
         gsps = bench_gymnasium(env.spec.gym_id, args.gym_steps)
         print(f"| {name} (Gymnasium CPU, 1 env) | 1 | {gsps:,.0f} | - | - |", flush=True)
 

@@ -1,0 +1,35 @@
+"""experiments/bench_envs.py: its rows are real measurements of the batched env (issue 3 "Speed")."""
+
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import bench_envs  # noqa: E402
+import envs  # noqa: E402
+
+
+def test_program_steps_the_batch_it_was_built_for():
+    """lower_mjx + compile + time_mjx: the compiled rollout moves every env of the batch."""
+    env = envs.make("inverted_pendulum")
+    program = bench_envs.lower_mjx(env, batch=3, steps=4).compile()
+    assert program.compile_s > 0 and program.state.obs.shape == (3, env.observation_size)
+    state, _ = program.run(program.state, bench_envs.jax.random.PRNGKey(1))
+    assert state.obs.shape == program.state.obs.shape
+    assert (np.abs(np.asarray(state.obs) - np.asarray(program.state.obs)).max(axis=1) > 0).all()
+    assert bench_envs.time_mjx(program) > 0
+
+
+@pytest.mark.slow
+def test_quick_table(capsys):
+    """The --quick table: one row per batch with a number in every measured column, and the Gymnasium row."""
+    bench_envs.main(["--quick", "--robots", "hopper", "--compile-threads", "2"])
+    out = capsys.readouterr().out
+    row = re.search(r"^\| hopper \| 16 \| ([\d,]+) \| ([\d,]+) \| ([\d.]+) \|$", out, re.M)
+    assert row, out
+    assert all(float(v.replace(",", "")) > 0 for v in row.groups())
+    assert re.search(r"^\| hopper \(Gymnasium CPU, 1 env\) \| 1 \| [\d,]+ \|", out, re.M), out
+    assert "2 programs traced" in out
