@@ -18,7 +18,9 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$P
 export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in artifacts.tgz; copy them to models/
 out=${OUT:-/tmp/device-out}
 mkdir -p runs "$out"
-nvidia-smi --query-gpu=name,memory.used --format=csv,noheader 2>/dev/null | tee -a "$out/log.txt"
+# the card, and the machine's kernel (4.4.0: gVisor, whose GPU proxy slows every kernel launch)
+{ nvidia-smi --query-gpu=name,memory.used --format=csv,noheader; echo "kernel $(uname -r)"; } 2>/dev/null \
+  | tee -a "$out/log.txt"
 # the command is stopped after JSNN_JOB_SECONDS (default 560: the tool's 600-s limit minus packing), so the
 # artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one
 timeout "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 | tee -a "$out/log.txt"
