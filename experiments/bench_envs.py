@@ -7,7 +7,7 @@ variants (torso-mass factors, a batched mjx.Model). Also Gymnasium's CPU env (on
 
 Every row's program is traced first, then all are compiled ``--compile-threads`` at a time (XLA's compile
 runs outside Python's lock; tracing does not), then each is timed: on a GPU each program takes ~30 s to
-compile, so the default table's 20 programs would otherwise spend 10 minutes compiling one after the other.
+compile, so the default table's 16 programs would otherwise spend ~8 minutes compiling one after the other.
 
     python experiments/bench_envs.py                       # GPU: batches 1 16 1024 4096 16384
     python experiments/bench_envs.py --quick               # CPU smoke run

@@ -4,6 +4,7 @@ import re
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -17,7 +18,7 @@ def test_program_steps_the_batch_it_was_built_for():
     env = envs.make("inverted_pendulum")
     program = bench_envs.lower_mjx(env, batch=3, steps=4).compile()
     assert program.compile_s > 0 and program.state.obs.shape == (3, env.observation_size)
-    state, _ = program.run(program.state, bench_envs.jax.random.PRNGKey(1))
+    state, _ = program.run(program.state, jax.random.PRNGKey(1))
     assert state.obs.shape == program.state.obs.shape
     assert (np.abs(np.asarray(state.obs) - np.asarray(program.state.obs)).max(axis=1) > 0).all()
     assert bench_envs.time_mjx(program) > 0
