@@ -51,7 +51,9 @@ class Program:
 
 
 def lower_mjx(env, batch, steps, model=None) -> Program:
-    """Trace ``steps`` random-action steps of ``batch`` environments (of the batched ``model`` if given)."""
+    """Trace ``steps`` random-action steps of ``batch`` environments (of the batched ``model`` if given); on the
+    CPU backend at most ``envs.cpu_batch_limit(env)`` (envs/cpu_batch.py), else ValueError."""
+    envs.check_cpu_batch(env, batch, "bench_envs rollout", "use smaller --batches on the CPU")
     benv = envs.BatchedEnv(env, batch, episode_length=1000, model=model)
     lo, hi = env.action_range
 
@@ -130,10 +132,13 @@ def main(argv=None):
           f"steps per call {args.steps}\n")
     robots = {name: envs.make(name) for name in args.robots}
     programs = {}  # (robot, batch, with physics variants) -> Program
+    limits = {name: envs.cpu_batch_limit(env) if envs.on_cpu() else float("inf") for name, env in robots.items()}
     t0 = time.perf_counter()
     for name, env in robots.items():
         model = None if args.no_variants else torso_mass_grid(env, args.variants)
         for b in args.batches:
+            if b > limits[name]:
+                continue  # would deadlock the CPU backend (envs/cpu_batch.py): reported in the table
             programs[name, b, False] = lower_mjx(env, b, args.steps)
             if model is not None and b % args.variants == 0:
                 programs[name, b, True] = lower_mjx(env, b, args.steps, model)
@@ -147,6 +152,9 @@ def main(argv=None):
     print("|---|---:|---:|---:|---:|")
     for name, env in robots.items():
         for b in args.batches:
+            if (name, b, False) not in programs:
+                print(f"| {name} | {b} | (CPU: above cpu_batch_limit {limits[name]}) | - | - |", flush=True)
+                continue
             plain = programs[name, b, False]
             if (name, b, True) in programs:
                 var = f"{time_mjx(programs[name, b, True]):,.0f}"

@@ -9,6 +9,7 @@ magnitudes of E19).
 
 from __future__ import annotations
 
+import math
 from typing import Any, Callable, Optional
 
 import jax
@@ -66,7 +67,8 @@ def make_evaluator(env, agent, episode_length: int):
     """A jitted `evaluate(actor_params [..., leaves], keys [..., episodes, 2]) -> EpisodeResult [..., episodes]`.
 
     The leading axes of `keys` beyond the last are matched with the leading axes of the parameters (e.g.
-    [snapshots, seeds]); every episode of every parameter set runs in one batched rollout.
+    [snapshots, seeds]); every episode of every parameter set runs in one batched rollout (on the CPU at most
+    ``envs.cpu_batch_limit(env)`` of them, else a clear error: envs/cpu_batch.py).
     """
     policy = lambda p, obs: agent.act(p, obs)[0]
 
@@ -74,6 +76,11 @@ def make_evaluator(env, agent, episode_length: int):
         return jax.vmap(lambda k: rollout(env, policy, params, k, episode_length))(keys)
 
     def evaluate(params, keys):
+        from envs import check_cpu_batch
+
+        typed = jax.dtypes.issubdtype(keys.dtype, jax.dtypes.prng_key)
+        check_cpu_batch(env, math.prod(keys.shape if typed else keys.shape[:-1]), "evaluation",
+                        "evaluate fewer episodes or seeds at once")
         fn = one_params
         for _ in range(keys.ndim - 2):
             fn = jax.vmap(fn)

@@ -579,6 +579,19 @@ def chunking(num_conditions: int, lanes: int, episodes: int, max_batch: Optional
     return math.ceil(num_conditions / n), n
 
 
+def backend_max_batch(env, lanes: int, episodes: int, max_batch: Optional[int]) -> Optional[int]:
+    """``max_batch``, on the CPU backend capped at ``envs.cpu_batch_limit(env)`` (jaxlib's batched-LAPACK
+    deadlock, envs/cpu_batch.py); ValueError there if one condition alone (lanes x episodes) is above the cap."""
+    import envs
+
+    if not envs.on_cpu():
+        return max_batch
+    envs.check_cpu_batch(env, lanes * episodes, "one grid condition (seeds x episodes)",
+                         "use fewer episodes or model seeds per run")
+    limit = envs.cpu_batch_limit(env)
+    return min(int(max_batch), limit) if max_batch else limit
+
+
 _PROGRAMS: dict[Any, Any] = {}
 
 
@@ -599,8 +612,9 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
     ``timing_repeat`` > 1 calls the program again and reports the last call's seconds (compile excluded).
     With several devices the conditions are sharded over all of them (``shard=False`` or JSNN_SHARDING=0: one
     device): each device takes ceil(G / devices) conditions (padded with copies of the last one, dropped),
-    chunked by ``max_batch`` per device; ``num_chunks`` counts the chunks of all devices, ``batch`` is one
-    chunk's environments on one device."""
+    chunked by ``max_batch`` per device (on the CPU backend by at most ``envs.cpu_batch_limit(env)``, which
+    keeps clear of jaxlib's batched-LAPACK deadlock, envs/cpu_batch.py); ``num_chunks`` counts the chunks of all
+    devices, ``batch`` is one chunk's environments on one device."""
     import time
 
     import envs
@@ -614,7 +628,7 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
     lanes = sum(a.num_seeds for a in agents)
     mesh = sharding.data_mesh(shard)
     D = sharding.mesh_size(mesh)
-    chunk, n = chunking(math.ceil(G / D), lanes, E, max_batch)  # per device
+    chunk, n = chunking(math.ceil(G / D), lanes, E, backend_max_batch(env, lanes, E, max_batch))  # per device
     pad = D * chunk * n - G
     padded = list(conditions) + [conditions[-1]] * pad
     noise = envs.stack_noise([cd.noise for cd in padded])

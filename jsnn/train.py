@@ -210,8 +210,15 @@ class Trainer:
     @functools.cached_property
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
         """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
-        fn = with_matmul_precision(lambda state, n: jax.vmap(lambda s: self.chunk(s, n))(state),
-                                   self.config.matmul_precision)
+        def chunk(state, n):
+            from envs import check_cpu_batch
+
+            seeds = jax.tree.leaves(state)[0].shape[0]  # this program's (device's) seeds
+            check_cpu_batch(self.env, seeds * self.config.envs_per_seed, "training",
+                            "train fewer seeds per run (or per device) on the CPU")
+            return jax.vmap(lambda s: self.chunk(s, n))(state)
+
+        fn = with_matmul_precision(chunk, self.config.matmul_precision)
         if self.mesh is not None:  # every device runs the vmapped chunk on its block of seeds
             from jsnn.sharding import AXIS, shard_jit
 
