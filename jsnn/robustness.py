@@ -32,9 +32,10 @@ runs its block of conditions, chunked by ``max_batch`` per device); the episode 
 only, so the numbers are the one-device numbers up to the chunking's float rounding (identical on CPU).
 
 Reproducibility: the same ``seed``, grid, ``max_batch`` and device give identical numbers. A different chunking
-(``max_batch``) changes only float rounding on a GPU (XLA picks kernels by batch shape; measured on an H100:
-at most 1.4e-3 on HalfCheetah returns of 1000 steps); both agents always run in the same program, so their
-comparison stays paired.
+(``max_batch``, and on the CPU the cap ``envs.cpu_batch_limit``) changes float rounding (XLA picks kernels by
+batch shape; measured on an H100: at most 1.4e-3 on HalfCheetah returns of 1000 steps; on the CPU, where
+chaos amplified it, a flip-prone seed's 15-episode mean moved by up to 10 %, RESULTS.md); every condition of a
+grid runs in the same chunk shape and both agents in the same program, so comparisons within a grid stay paired.
 
 Magnitudes M (E19): mean |S_i| of the true observations over unperturbed rollouts of the trained DDPG
 models (all seeds), rounded down to the first significant digit, one set per robot used for both agents
