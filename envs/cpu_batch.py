@@ -43,13 +43,17 @@ def on_cpu() -> bool:
     return jax.default_backend() == "cpu"
 
 
+def applicable_batch_limit(env) -> int | None:
+    """:func:`cpu_batch_limit` where it applies (the CPU backend and an MJX env), else None: other backends, and
+    envs that are not MJX (no LAPACK calls of ours), have no limit."""
+    return cpu_batch_limit(env) if on_cpu() and _nv(env) is not None else None
+
+
 def check_cpu_batch(env, batch: int, what: str, hint: str = "") -> None:
     """Raise ValueError if ``batch`` environments of ``env`` in one program could deadlock the CPU backend
-    (above :func:`cpu_batch_limit`; nothing on other backends). ``what`` names the program, ``hint`` the fix."""
-    if not on_cpu() or _nv(env) is None:  # not the CPU backend, or not an MJX env (no LAPACK calls of ours)
-        return
-    limit = cpu_batch_limit(env)
-    if int(batch) > limit:
+    (above :func:`applicable_batch_limit`). ``what`` names the program, ``hint`` the fix."""
+    limit = applicable_batch_limit(env)
+    if limit is not None and int(batch) > limit:
         name = getattr(getattr(env, "env", env), "name", "this robot")
         raise ValueError(
             f"{what}: {int(batch)} {name} environments in one program exceed {limit}, the most the CPU backend "

@@ -132,7 +132,7 @@ def main(argv=None):
           f"steps per call {args.steps}\n")
     robots = {name: envs.make(name) for name in args.robots}
     programs = {}  # (robot, batch, with physics variants) -> Program
-    limits = {name: envs.cpu_batch_limit(env) if envs.on_cpu() else float("inf") for name, env in robots.items()}
+    limits = {name: envs.applicable_batch_limit(env) or float("inf") for name, env in robots.items()}
     t0 = time.perf_counter()
     for name, env in robots.items():
         model = None if args.no_variants else torso_mass_grid(env, args.variants)

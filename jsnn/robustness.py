@@ -581,15 +581,16 @@ def chunking(num_conditions: int, lanes: int, episodes: int, max_batch: Optional
 
 
 def backend_max_batch(env, lanes: int, episodes: int, max_batch: Optional[int]) -> Optional[int]:
-    """``max_batch``, on the CPU backend capped at ``envs.cpu_batch_limit(env)`` (jaxlib's batched-LAPACK
-    deadlock, envs/cpu_batch.py); ValueError there if one condition alone (lanes x episodes) is above the cap."""
+    """``max_batch``, capped where ``envs.applicable_batch_limit(env)`` applies (MJX on the CPU backend: jaxlib's
+    batched-LAPACK deadlock, envs/cpu_batch.py); ValueError there if one condition alone (lanes x episodes) is
+    above the cap."""
     import envs
 
-    if not envs.on_cpu():
+    limit = envs.applicable_batch_limit(env)
+    if limit is None:
         return max_batch
     envs.check_cpu_batch(env, lanes * episodes, "one grid condition (seeds x episodes)",
                          "use fewer episodes or model seeds per run")
-    limit = envs.cpu_batch_limit(env)
     return min(int(max_batch), limit) if max_batch else limit
 
 

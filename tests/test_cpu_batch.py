@@ -73,8 +73,10 @@ def test_grid_chunks_stay_under_the_limit(robots, monkeypatch):
     assert 3 * 15 * chunk <= 824 and chunk * n >= 24
     with pytest.raises(ValueError, match="one grid condition"):
         backend_max_batch(env, 10, 100, None)  # 1000 environments per condition
+    assert backend_max_batch(object(), 10, 100, None) is None  # not an MJX env: no limit
+    assert envs.applicable_batch_limit(object()) is None and envs.applicable_batch_limit(env) == 824
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    assert backend_max_batch(env, 3, 15, 16384) == 16384
+    assert backend_max_batch(env, 3, 15, 16384) == 16384 and envs.applicable_batch_limit(env) is None
 
 
 def test_training_and_evaluation_refuse_too_many_envs(robots):
