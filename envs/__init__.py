@@ -7,7 +7,7 @@ and physics perturbations (E22) for the robustness evaluation (SPEC section 6).
     noisy = envs.apply_sensor_noise(key, obs, envs.SensorNoise.awgn([7], c, 11), M)
 """
 
-from envs.cpu_batch import applicable_batch_limit, check_cpu_batch, cpu_batch_limit
+from envs.cpu_batch import CpuBatchLimitError, applicable_batch_limit, check_cpu_batch, cpu_batch_limit
 from envs.core import DEFAULT_LS_ITERATIONS, DEFAULT_SOLVER_ITERATIONS, MjxEnv, make
 from envs.noise import (SensorNoise, apply_sensor_noise, collect_observations, magnitudes,
                         round_down_first_digit, stack_noise)
@@ -22,6 +22,7 @@ __all__ = [
     "make", "MjxEnv", "ROBOTS", "RobotSpec", "get_spec", "KNOWN_ENVS",
     "DEFAULT_SOLVER_ITERATIONS", "DEFAULT_LS_ITERATIONS",
     "BatchedEnv", "num_variants", "cpu_batch_limit", "applicable_batch_limit", "check_cpu_batch",
+    "CpuBatchLimitError",
     "SensorNoise", "apply_sensor_noise", "magnitudes", "round_down_first_digit", "stack_noise",
     "collect_observations",
     "PhysicsVariant", "make_batched_model", "model_slice", "perturbed_mj_model", "stack_models",

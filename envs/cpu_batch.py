@@ -22,6 +22,10 @@ import jax
 LAPACK_MIN_WORK_PER_TASK = 200_000
 
 
+class CpuBatchLimitError(ValueError):
+    """More environments in one CPU program than :func:`cpu_batch_limit` allows."""
+
+
 def _nv(env) -> int | None:
     inner = getattr(env, "env", env)  # an envs.BatchedEnv wraps the MjxEnv
     model = getattr(inner, "mj_model", None)
@@ -50,12 +54,12 @@ def applicable_batch_limit(env) -> int | None:
 
 
 def check_cpu_batch(env, batch: int, what: str, hint: str = "") -> None:
-    """Raise ValueError if ``batch`` environments of ``env`` in one program could deadlock the CPU backend
+    """Raise CpuBatchLimitError (a ValueError) if ``batch`` environments of ``env`` in one program could deadlock the CPU backend
     (above :func:`applicable_batch_limit`). ``what`` names the program, ``hint`` the fix."""
     limit = applicable_batch_limit(env)
     if limit is not None and int(batch) > limit:
         name = getattr(getattr(env, "env", env), "name", "this robot")
-        raise ValueError(
+        raise CpuBatchLimitError(
             f"{what}: {int(batch)} {name} environments in one program exceed {limit}, the most the CPU backend "
             f"can step at once without jaxlib 0.10's batched-LAPACK deadlock (see envs/cpu_batch.py)"
             + (f"; {hint}" if hint else ""))

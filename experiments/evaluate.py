@@ -100,7 +100,13 @@ def main(argv=None) -> int:
         return 2
     T = int(args.episode_length or models.config.episode_length)
     t0 = time.time()
-    returns, lengths, keys, env = evaluate_mjx(models, args.episodes, args.seed, T)
+    from envs import CpuBatchLimitError
+
+    try:
+        returns, lengths, keys, env = evaluate_mjx(models, args.episodes, args.seed, T)
+    except CpuBatchLimitError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     result = {
         "path": str(models.path), "env": models.env_name, "algo": models.algo, "seed_ids": list(models.seed_ids),
         "episodes": args.episodes, "seed": args.seed, "episode_length": T,

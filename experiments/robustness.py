@@ -214,5 +214,11 @@ def main(argv=None, agents=None):
 
 
 if __name__ == "__main__":
-    r = main()
+    from envs import CpuBatchLimitError
+
+    try:
+        r = main()
+    except CpuBatchLimitError as e:  # a grid condition larger than the CPU can step at once (envs/cpu_batch.py)
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
     sys.exit(r if isinstance(r, int) else 0)

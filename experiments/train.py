@@ -116,6 +116,7 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"config error: {e}", file=sys.stderr)
         return 2
+    from envs import CpuBatchLimitError
     from jsnn.models import BOUNDS_FILE
     from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
@@ -151,6 +152,9 @@ def main(argv=None) -> int:
     except (RunDirError, TrainingDiverged, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
+    except CpuBatchLimitError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     return 0 if result.finished else 3
 
 

@@ -141,6 +141,8 @@ def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> tuple[dict
     trainers = {config: make_train(config, batched, agent, mesh)}
     if (early := config.early_config()) is not None:
         trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
+    for trainer in trainers.values():  # fail before compiling, not when the main layout starts
+        trainer.check_cpu_batch(sharding.padded_size(config.seeds, mesh) // sharding.mesh_size(mesh))
     evaluate = sharding.data_parallel(
         with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
     return trainers, evaluate

@@ -186,6 +186,14 @@ class Trainer:
         return state, out
 
     # ---- all seeds, jitted ------------------------------------------------------------------------
+    def check_cpu_batch(self, seeds: int) -> None:
+        """envs.CpuBatchLimitError if `seeds` seeds' environments in one CPU program could deadlock it
+        (envs/cpu_batch.py); nothing on other backends."""
+        from envs import check_cpu_batch
+
+        check_cpu_batch(self.env, int(seeds) * self.config.envs_per_seed, "training",
+                        "train fewer seeds per run (or per device) on the CPU")
+
     @functools.cached_property
     def init_seeds(self) -> Callable[[jax.Array], TrainState]:
         """keys [S, 2] -> TrainState with a leading seed axis. With a mesh (S a multiple of its size) the state
@@ -211,11 +219,7 @@ class Trainer:
     def chunk_seeds(self) -> Callable[..., tuple[TrainState, dict[str, jax.Array]]]:
         """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
         def chunk(state, n):
-            from envs import check_cpu_batch
-
-            seeds = jax.tree.leaves(state)[0].shape[0]  # this program's (device's) seeds
-            check_cpu_batch(self.env, seeds * self.config.envs_per_seed, "training",
-                            "train fewer seeds per run (or per device) on the CPU")
+            self.check_cpu_batch(jax.tree.leaves(state)[0].shape[0])  # this program's (device's) seeds
             return jax.vmap(lambda s: self.chunk(s, n))(state)
 
         fn = with_matmul_precision(chunk, self.config.matmul_precision)

@@ -102,3 +102,15 @@ def test_at_the_limit_a_cpu_rollout_finishes():
     out = subprocess.run([sys.executable, str(REPO / "experiments/diagnose/cpu_batch_hang.py"), "--batches", "824",
                           "--timeout", "120"], capture_output=True, text=True, timeout=600)
     assert out.returncode == 0 and "batch 824: ran" in out.stdout, out.stdout + out.stderr
+
+
+def test_train_cli_stops_before_compiling(tmp_path, capsys):
+    """21 HalfCheetah seeds x 40 envs (the GPU layout) on the CPU: a clear error at start, not a hang at 20k steps
+    (the early 8-env layout alone would pass)."""
+    sys.path.insert(0, str(REPO / "experiments"))
+    import train as train_cli
+
+    rc = train_cli.main(["--env", "halfcheetah", "--algo", "ddpg", "--layout", "gpu", "--seeds", "21",
+                         "--out", str(tmp_path / "run"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "training: 840 halfcheetah environments" in err and "exceed 824" in err, err
