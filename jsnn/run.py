@@ -178,10 +178,6 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             raise ValueError("FS-DDPG needs observation bounds (E11): pass --bounds with a DDPG run directory or a"
                              " bounds.npz (train one with `python experiments/train.py --algo ddpg --env "
                              f"{config.env}`)")
-    prepare_run_dir(out, config, resume, force)
-    if config.algo == "fsddpg":
-        save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
-
     mesh = sharding.data_mesh(shard)
     seeds_padded = sharding.padded_size(config.seeds, mesh)
     if mesh is not None:
@@ -189,7 +185,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
     bounds_key = None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
-    trainers, evaluate = _programs(config, bounds_key, mesh)
+    trainers, evaluate = _programs(config, bounds_key, mesh)  # builds (no compile); may refuse the CPU batch
+    prepare_run_dir(out, config, resume, force)
+    if config.algo == "fsddpg":
+        save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
     trainer_at = lambda steps: trainers[config.layout_at(steps)]
     host_view = lambda tree: sharding.unpad_leading(tree, config.seeds)  # the real seeds (a no-op unpadded)
     ckpt = CheckpointDir(out)

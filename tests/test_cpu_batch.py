@@ -114,3 +114,4 @@ def test_train_cli_stops_before_compiling(tmp_path, capsys):
                          "--out", str(tmp_path / "run"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "training: 840 halfcheetah environments" in err and "exceed 824" in err, err
+    assert not (tmp_path / "run").exists()  # refused before the run directory is written
