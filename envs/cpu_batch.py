@@ -54,8 +54,8 @@ def applicable_batch_limit(env) -> int | None:
 
 
 def check_cpu_batch(env, batch: int, what: str, hint: str = "") -> None:
-    """Raise CpuBatchLimitError (a ValueError) if ``batch`` environments of ``env`` in one program could deadlock the CPU backend
-    (above :func:`applicable_batch_limit`). ``what`` names the program, ``hint`` the fix."""
+    """Raise CpuBatchLimitError (a ValueError) if ``batch`` environments of ``env`` in one program could deadlock
+    the CPU backend (above :func:`applicable_batch_limit`). ``what`` names the program, ``hint`` the fix."""
     limit = applicable_batch_limit(env)
     if limit is not None and int(batch) > limit:
         name = getattr(getattr(env, "env", env), "name", "this robot")
