@@ -26,9 +26,12 @@ class CpuBatchLimitError(ValueError):
     """More environments in one CPU program than :func:`cpu_batch_limit` allows."""
 
 
+def _unwrapped(env):
+    return getattr(env, "env", env)  # an envs.BatchedEnv wraps the MjxEnv
+
+
 def _nv(env) -> int | None:
-    inner = getattr(env, "env", env)  # an envs.BatchedEnv wraps the MjxEnv
-    model = getattr(inner, "mj_model", None)
+    model = getattr(_unwrapped(env), "mj_model", None)
     return None if model is None else int(model.nv)
 
 
@@ -58,7 +61,7 @@ def check_cpu_batch(env, batch: int, what: str, hint: str = "") -> None:
     the CPU backend (above :func:`applicable_batch_limit`). ``what`` names the program, ``hint`` the fix."""
     limit = applicable_batch_limit(env)
     if limit is not None and int(batch) > limit:
-        name = getattr(getattr(env, "env", env), "name", "this robot")
+        name = getattr(_unwrapped(env), "name", "this robot")
         raise CpuBatchLimitError(
             f"{what}: {int(batch)} {name} environments in one program exceed {limit}, the most the CPU backend "
             f"can step at once without jaxlib 0.10's batched-LAPACK deadlock (see envs/cpu_batch.py)"

@@ -6,9 +6,9 @@ potrf / trsm runs inline (no thread-pool tasks, so no deadlock) iff its chunk si
 
 from __future__ import annotations
 
+import pathlib
 import subprocess
 import sys
-import pathlib
 
 import jax
 import jax.numpy as jnp
