@@ -12,15 +12,10 @@ import sys
 
 import pytest
 
+from scripts import load_script
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BENCH = ROOT / "experiments" / "bench.py"
-
-
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("jsnn_experiments_bench", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _run_quick(tmp_path, *extra) -> tuple[str, str]:
@@ -95,7 +90,7 @@ def test_quick_sb3_peer(quick_output):
 
 
 def test_flop_formula_by_hand():
-    bench = _load_bench()
+    bench = load_script("experiments/bench.py")
     # Hopper, SPEC sizes, by hand: M = 100 * 30 rows; actor layers 22x256, 256x256, 256x3 (sum 71,936); critic
     # 22x512, 3x3, 515x512, 512x1 (sum 275,465). forward 2*71,936 + 3*275,465; critic backward 275,465 +
     # 263,680 + 512; actor backward 3*512 (the join layer's action rows) + 512 + 9 + 71,936 + 65,536 + 768.
@@ -109,7 +104,7 @@ def test_flop_formula_by_hand():
 def test_flop_formula_matches_xla_cost_analysis():
     """On a tiny network: the count equals the matmuls JAX emits for `Trainer.update`, and XLA's cost analysis
     of the whole update (matmuls plus the elementwise work the count leaves out) is within 25% above it."""
-    bench = _load_bench()
+    bench = load_script("experiments/bench.py")
     from jsnn import config as config_lib
 
     cfg = config_lib.load("fsddpg", "hopper", overrides=[

@@ -1,16 +1,15 @@
 """experiments/bench_envs.py: its rows are real measurements of the batched env (issue 3 "Speed")."""
 
 import re
-import sys
-from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import bench_envs  # noqa: E402
-import envs  # noqa: E402
+import envs
+from scripts import load_script
+
+bench_envs = load_script("experiments/bench_envs.py")
 
 
 def test_program_steps_the_batch_it_was_built_for():

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
+from scripts import load_script
+
 import envs
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
@@ -107,8 +109,7 @@ def test_at_the_limit_a_cpu_rollout_finishes():
 def test_train_cli_stops_before_compiling(tmp_path, capsys):
     """21 HalfCheetah seeds x 40 envs (the GPU layout) on the CPU: a clear error at start, not a hang at 20k steps
     (the early 8-env layout alone would pass)."""
-    sys.path.insert(0, str(REPO / "experiments"))
-    import train as train_cli
+    train_cli = load_script("experiments/train.py")
 
     rc = train_cli.main(["--env", "halfcheetah", "--algo", "ddpg", "--layout", "gpu", "--seeds", "21",
                          "--out", str(tmp_path / "run"), "--no-progress"])

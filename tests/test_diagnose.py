@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import csv
 import pathlib
-import sys
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "experiments" / "diagnose"))
+from scripts import load_script
 
-import collapse_rate  # noqa: E402
+collapse_rate = load_script("experiments/diagnose/collapse_rate.py")
 
 
 def _metrics(run: pathlib.Path, rows):
@@ -37,7 +36,7 @@ def test_collapse_rate_counts_pinned_seeds_at_the_step(tmp_path, capsys):
 
 
 def test_compare_runs_tabulates_shared_steps_and_per_seed_summaries(tmp_path, capsys):
-    import compare_runs
+    compare_runs = load_script("experiments/diagnose/compare_runs.py")
 
     _metrics(tmp_path / "a", [dict(step=s, seed=k, eval_return_mean=r, **{"actor/saturation": 0.5})
                               for s, k, r in [(10, 0, 1.0), (10, 1, 3.0), (20, 1, 7.0), (20, 0, 5.0), (30, 0, 9.0)]])

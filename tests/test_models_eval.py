@@ -9,11 +9,12 @@ randomly initialised and falls within ~10 steps.
 import json
 import pathlib
 import shutil
-import sys
 
 import jax
 import numpy as np
 import pytest
+
+from scripts import load_script
 
 from jsnn import config as config_lib
 from jsnn.agents import make_agent
@@ -23,8 +24,8 @@ from jsnn.gym_adapter import (evaluate_gymnasium, gym_id, gymnasium_episodes, ma
 from jsnn.models import ModelLoadError, TrainedModels, export_models, load_models
 from jsnn.run import save_bounds
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
-import evaluate as evaluate_cli  # noqa: E402
+
+evaluate_cli = load_script("experiments/evaluate.py")
 
 OBS, ACT = 4, 1  # InvertedPendulum-v4
 K = np.array([1.0, 10.0, 1.0, 1.0], np.float32)  # balances InvertedPendulum-v4 (found by a small grid search)

@@ -6,7 +6,6 @@ custom experiments have 3 conditions x 2 episodes, so they share it, and the rer
 """
 
 import csv
-import importlib.util
 import json
 import pathlib
 import warnings
@@ -15,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+
+from scripts import load_script
 
 import envs
 from jsnn import robustness as rb
@@ -29,16 +30,9 @@ AWGN = f"id=tiny-awgn robot={ROBOT} kind=awgn indices=0,2 c=0,10 episodes=2 epis
 IMPULSE = f"id=tiny-impulse robot={ROBOT} kind=impulse indices=1 c=1,10 p=0.5 episodes=2 episode_length={T}"
 
 
-def _cli():
-    spec = importlib.util.spec_from_file_location("robustness_cli", ROOT / "experiments" / "robustness.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
 def cli():
-    return _cli()
+    return load_script("experiments/robustness.py")
 
 
 @pytest.fixture(scope="module")

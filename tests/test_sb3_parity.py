@@ -5,25 +5,16 @@ semantics, critic before actor, Polyak after both). Skipped where the peers (tor
 
 from __future__ import annotations
 
-import importlib.util
-import pathlib
-
 import numpy as np
 import pytest
+
+from scripts import load_script
 
 torch = pytest.importorskip("torch")
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("gymnasium.envs.mujoco")
 
-PEER = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "peers" / "sb3_ddpg.py"
 UPDATES = 25
-
-
-def _load_peer():
-    spec = importlib.util.spec_from_file_location("jsnn_peer_sb3_ddpg", PEER)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _linears(sequential):
@@ -73,7 +64,7 @@ def test_ddpg_updates_match_stable_baselines3():
     update = jax.jit(trainer.update_on_batch)
 
     env = gym.make("Hopper-v4")
-    model = _load_peer().make_model(env, buffer_size=1000, learning_starts=0, device="cpu", seed=0)
+    model = load_script("experiments/peers/sb3_ddpg.py").make_model(env, buffer_size=1000, learning_starts=0, device="cpu", seed=0)
     model.set_logger(configure(None, []))  # train() logs its losses; no output
     torch.set_num_threads(1)
     _to_torch(actor, model.actor.mu)

@@ -6,10 +6,11 @@ from __future__ import annotations
 import csv
 import json
 import shutil
-import sys
 
 import numpy as np
 import pytest
+
+from scripts import load_script
 
 from jsnn import config as config_lib
 from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
@@ -164,8 +165,7 @@ def test_ddpg_learns_inverted_pendulum(tmp_path):
 
 
 def test_cli_errors_are_clear(tmp_path, capsys):
-    sys.path.insert(0, "experiments")
-    import train as train_cli
+    train_cli = load_script("experiments/train.py")
 
     assert train_cli.main(["--env", "hopper", "--set", "batch_size=-3", "--out", str(tmp_path / "x")]) == 2
     assert "batch_size" in capsys.readouterr().err
@@ -190,8 +190,7 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
     are kept as given."""
     import jax
 
-    sys.path.insert(0, "experiments")
-    import train as train_cli
+    train_cli = load_script("experiments/train.py")
 
     build = lambda *argv: train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "ddpg", *argv]))
     cpu = build()
