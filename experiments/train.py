@@ -43,8 +43,9 @@ def parse_args(argv=None):
                    help="laptop mode: 2 seeds, 20k steps, evaluation every 5k steps, 3 episodes")
     p.add_argument("--max-minutes", type=float, help="stop cleanly after this long (resume with --resume)")
     p.add_argument("--checkpoint-minutes", type=float, default=5.0,
-                   help="checkpoint the full training state (replay included) at most this often, plus at a"
-                        " --max-minutes stop and at the end; 0 = after every evaluation group (default 5)")
+                   help="checkpoint the full training state (replay included) this often (between the chunks of"
+                        " a longer evaluation group too), plus at a --max-minutes stop and at the end; 0 = after every"
+                        " evaluation group (default 5)")
     p.add_argument("--layout", choices=("auto", "gpu", "cpu"), default="auto",
                    help="the defaults above: 'auto' those of this machine's backend; 'gpu' / 'cpu' the GPU's / CPU's"
                         " on any machine (a seed trained on a CPU in the GPU's layout joins GPU-trained seeds: python"

@@ -161,7 +161,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     Metrics, curves and each seed's best model are written after every evaluation group; the full training state
     (with the replay buffer, the expensive part) is checkpointed after the first group, then once
     `checkpoint_minutes` have passed since the last checkpoint, at a `max_minutes` stop and at the end (None or
-    0: after every group). A killed run thus repeats at most `checkpoint_minutes` of work, with the same numbers.
+    0: after every group). Where a group takes longer than `checkpoint_minutes` (the CPU's one-environment layout:
+    100k steps in ~30 min), the checkpoint is also written between its chunks, with the snapshots still waiting
+    for their evaluation. A killed run thus repeats at most `checkpoint_minutes` of work (plus one chunk), with the
+    same numbers: its groups are evaluated as the uninterrupted run's are.
 
     With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
     (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
@@ -204,16 +207,20 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     best_actor = jax.tree.map(sharding.to_host, host_view(state.actor))
     host: dict[str, Any] = {"steps": 0, "best_return": [-math.inf] * config.seeds, "best_step": [0] * config.seeds,
                             "rows": [], "wall_seconds": 0.0}
+    pending: list[tuple[int, Any, dict[str, np.ndarray], float]] = []  # (step, actor params, chunk metrics, sps)
     if latest is not None:
-        restored, host = ckpt.restore({"train": host_view(state), "best_actor": best_actor})
+        like = {"train": host_view(state), "best_actor": best_actor}
+        if latest.get("pending"):  # a checkpoint written inside a group: its snapshots await their evaluation
+            like["pending_actor"] = jax.tree.map(lambda x: np.stack([x] * len(latest["pending"])), best_actor)
+        restored, host = ckpt.restore(like)
         state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
+        pending = _pending_from_host(host.pop("pending", []), restored.get("pending_actor"))
 
     writer = _tensorboard(out) if tensorboard else None
     bar = _progress(config.total_steps, host["steps"]) if progress else None
     start = time.time()
     wall_at_start = host["wall_seconds"]
-    pending: list[tuple[int, Any, dict[str, np.ndarray], float]] = []  # (step, actor params, chunk metrics, sps)
     steps = host["steps"]
     finished = steps >= config.total_steps
     split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
@@ -264,6 +271,14 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
                 _log_line(rows, steps, config.total_steps, sps, time.time() - start, split)
             if time_up and not finished:
                 break
+        elif checkpoint_minutes and (time.time() - (last_checkpoint or start)) / 60.0 >= checkpoint_minutes:
+            t0 = time.time()  # inside a group that outlasts checkpoint_minutes: save its snapshots with the state
+            mid = {**host, "steps": steps, "wall_seconds": wall_at_start + time.time() - start}
+            ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor,
+                              "pending_actor": jax.tree.map(lambda *xs: np.stack(xs), *[p for _, p, _, _ in pending])},
+                      {**mid, "pending": _pending_to_host(pending)})
+            last_checkpoint = time.time()
+            split["checkpoints+logs"] += time.time() - t0
     if bar is not None:
         bar.close()
     if writer is not None:
@@ -315,6 +330,19 @@ def _evaluate_slots(config, evaluate, params_slots: list, key_slots: list):
         res = jax.tree.map(sharding.to_host, evaluate(_stack(ps), jnp.stack(ks)))
         results.append(jax.tree.map(lambda x: x[:n], res))
     return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
+
+
+def _pending_to_host(pending) -> list[dict[str, Any]]:
+    """The JSON part of the snapshots awaiting evaluation (their actors go into the checkpoint's arrays)."""
+    return [{"step": step, "sps": sps, "metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()}}
+            for step, _, metrics, sps in pending]
+
+
+def _pending_from_host(entries: list[dict[str, Any]], actors) -> list[tuple[int, Any, dict[str, np.ndarray], float]]:
+    """Inverse of `_pending_to_host`, with the stacked actors restored from the checkpoint."""
+    return [(e["step"], jax.tree.map(lambda x, g=g: x[g], actors),
+             {k: np.asarray(v, np.float32) for k, v in e["metrics"].items()}, e["sps"])
+            for g, e in enumerate(entries)]
 
 
 def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):

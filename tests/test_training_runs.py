@@ -126,6 +126,41 @@ def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path)
     _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
 
 
+def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monkeypatch):
+    """Groups that outlast checkpoint_minutes (the CPU's one-env layout) checkpoint between chunks, with the
+    snapshots awaiting evaluation; killed there, the run resumes from that chunk and evaluates its groups exactly
+    as the uninterrupted run does."""
+    import jsnn.run as run_lib
+
+    cfg = _pendulum_config(eval_group=3, seeds=1)
+    full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False, checkpoint_minutes=1e6)
+    check_finite, chunks = run_lib._check_finite, []
+
+    def killed_in_the_third_chunk(*args):
+        chunks.append(args[-1])
+        if len(chunks) == 3:
+            raise KeyboardInterrupt  # the process dies: nothing after this point is written
+        check_finite(*args)
+
+    monkeypatch.setattr(run_lib, "_check_finite", killed_in_the_third_chunk)
+    part = tmp_path / "part"
+    with pytest.raises(KeyboardInterrupt):
+        train_run(cfg, part, progress=False, tensorboard=False, checkpoint_minutes=1e-9)
+    monkeypatch.setattr(run_lib, "_check_finite", check_finite)
+    assert chunks == [1000, 2000, 3000] and not (part / "metrics.csv").exists()  # no group was evaluated
+    host = json.loads((part / "checkpoints" / "step_000002000" / "host.json").read_text())
+    assert host["steps"] == 2000 and [e["step"] for e in host["pending"]] == [1000, 2000]
+    resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
+    assert resumed.finished
+    np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    rows_full = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
+    rows_part = list(csv.DictReader((part / "metrics.csv").open()))
+    for a, b in zip(rows_full, rows_part, strict=True):
+        for k in ("step", "eval_return_mean", "critic_loss", "actor_loss", "q_mean", "learn_steps"):
+            assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
+    assert resumed.final_eval["best_step"] == full.final_eval["best_step"]
+
+
 def _check_finalize_equals_final_evaluation(run, final):
     """A run that lost its checkpoints (machine taken back) gets the very final evaluation train_run gives."""
     with pytest.raises(RunDirError, match="--resume"):
