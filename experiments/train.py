@@ -12,7 +12,9 @@ Pallas kernels (`neuron_kernel=pallas`; "scan" on a CPU); on a CPU envs_per_seed
 from __future__ import annotations
 
 import argparse
+import contextlib
 import pathlib
+import signal
 import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
@@ -108,6 +110,27 @@ def gpu_early_phase(config) -> int:
     return steps if fits else 0
 
 
+@contextlib.contextmanager
+def _pause_on_signals():
+    """The first SIGINT (Ctrl-C) or SIGTERM (`timeout`, a job scheduler) asks train_run to pause after its current
+    chunk, checkpointed with nothing lost (resume with --resume); a second SIGINT interrupts at once."""
+    requested = []
+
+    def handler(signum, frame):
+        if requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        requested.append(signum)
+        print(f"\n{signal.Signals(signum).name}: pausing after the current chunk (again with Ctrl-C: stop now)",
+              file=sys.stderr, flush=True)
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield lambda: bool(requested)
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     from jsnn.config import ConfigError
@@ -147,9 +170,10 @@ def main(argv=None) -> int:
              if config.early_steps else "")
           + (f", neuron kernel {config.neuron_kernel}" if config.algo == "fsddpg" else "") + f" -> {out}")
     try:
-        result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
-                           max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,
-                           progress=not args.no_progress)
+        with _pause_on_signals() as stop_requested:
+            result = train_run(config, out, bounds=bounds, resume=args.resume, force=args.force,
+                               max_minutes=args.max_minutes, checkpoint_minutes=args.checkpoint_minutes,
+                               progress=not args.no_progress, stop_requested=stop_requested)
     except (RunDirError, TrainingDiverged, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -17,7 +17,7 @@ import json
 import math
 import pathlib
 import time
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -151,7 +151,7 @@ def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> tuple[dict
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
               resume: bool = False, force: bool = False, max_minutes: float | None = None,
               checkpoint_minutes: float | None = 5.0, progress: bool = True, tensorboard: bool = True,
-              shard: bool = True) -> RunResult:
+              shard: bool = True, stop_requested: Callable[[], bool] | None = None) -> RunResult:
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
     Stops cleanly once `max_minutes` have passed (checked after every chunk: the snapshots not yet evaluated are
@@ -164,7 +164,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     0: after every group). Where a group takes longer than `checkpoint_minutes` (the CPU's one-environment layout:
     100k steps in ~30 min), the checkpoint is also written between its chunks, with the snapshots still waiting
     for their evaluation. A killed run thus repeats at most `checkpoint_minutes` of work (plus one chunk), with the
-    same numbers: its groups are evaluated as the uninterrupted run's are.
+    same numbers: its groups are evaluated as the uninterrupted run's are. `stop_requested` (polled after every
+    chunk; train.py sets it on SIGINT/SIGTERM) pauses the run there with such a checkpoint, nothing lost.
 
     With several devices the seeds (and the evaluator's snapshots) are sharded over all of them
     (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
@@ -243,6 +244,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
         time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes
+        stopping = not finished and stop_requested is not None and stop_requested()
         if pending and (len(pending) >= config.eval_group or finished or time_up):
             t0 = time.time()
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
@@ -254,7 +256,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             host["wall_seconds"] = wall_at_start + time.time() - start
             due = (not checkpoint_minutes or last_checkpoint is None
                    or (time.time() - last_checkpoint) / 60.0 >= checkpoint_minutes)
-            if finished or time_up or due:
+            if finished or time_up or due or stopping:
                 ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
                 last_checkpoint = time.time()
             _write_best_models(out, best_actor, config.seeds)
@@ -269,9 +271,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
                 bar.set_postfix(eval_return=f"{np.mean(last):.0f}", sps=f"{sps:.0f}")
             else:
                 _log_line(rows, steps, config.total_steps, sps, time.time() - start, split)
-            if time_up and not finished:
+            if (time_up or stopping) and not finished:
                 break
-        elif checkpoint_minutes and (time.time() - (last_checkpoint or start)) / 60.0 >= checkpoint_minutes:
+        elif stopping or (checkpoint_minutes and (time.time() - (last_checkpoint or start)) / 60.0
+                          >= checkpoint_minutes):
             t0 = time.time()  # inside a group that outlasts checkpoint_minutes: save its snapshots with the state
             mid = {**host, "steps": steps, "wall_seconds": wall_at_start + time.time() - start}
             ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor,
@@ -279,6 +282,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
                       {**mid, "pending": _pending_to_host(pending)})
             last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
+            if stopping:
+                break
     if bar is not None:
         bar.close()
     if writer is not None:

@@ -160,6 +160,30 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
     assert resumed.final_eval["best_step"] == full.final_eval["best_step"]
 
+    # a requested stop (train.py: SIGINT / SIGTERM) pauses after the chunk with the same kind of checkpoint
+    chunks.clear()
+    monkeypatch.setattr(run_lib, "_check_finite", lambda *args: chunks.append(args[-1]))
+    paused = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, checkpoint_minutes=1e6,
+                       stop_requested=lambda: len(chunks) == 1)
+    assert not paused.finished and paused.steps == 1000 and not (tmp_path / "stopped" / "metrics.csv").exists()
+    monkeypatch.setattr(run_lib, "_check_finite", check_finite)
+    resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
+    np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+
+
+def test_train_cli_pauses_on_sigterm():
+    """train.py's signal handling: SIGTERM (or a first Ctrl-C) only requests the pause; handlers are restored."""
+    import os
+    import signal
+
+    train_cli = load_script("experiments/train.py")
+    before = signal.getsignal(signal.SIGTERM)
+    with train_cli._pause_on_signals() as stop_requested:
+        assert not stop_requested()
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert stop_requested()
+    assert signal.getsignal(signal.SIGTERM) is before
+
 
 def _check_finalize_equals_final_evaluation(run, final):
     """A run that lost its checkpoints (machine taken back) gets the very final evaluation train_run gives."""
