@@ -53,3 +53,18 @@ def test_compare_runs_tabulates_shared_steps_and_per_seed_summaries(tmp_path, ca
     assert compare_runs.main([str(tmp_path / "a"), str(tmp_path / "missing")]) == 2
     assert "no metrics.csv" in capsys.readouterr().err
     assert compare_runs.main([str(tmp_path / "a"), "--names", "A", "B"]) == 2
+
+
+def test_compare_runs_pools_single_seed_runs_and_pairs_them_by_seed(tmp_path, capsys):
+    compare_runs = load_script("experiments/diagnose/compare_runs.py")
+    for name, curve in {"a0": [1.0, 3.0], "a1": [5.0, 9.0], "b0": [2.0, 2.0], "b1": [4.0, 6.0]}.items():
+        _metrics(tmp_path / name, [dict(step=10 * (i + 1), seed=0, eval_return_mean=r, **{"actor/saturation": 0.5})
+                                   for i, r in enumerate(curve)])
+    arm = lambda *names: ",".join(str(tmp_path / n) for n in names)
+    assert compare_runs.main([arm("a0", "a1"), arm("b0", "b1"), "--names", "A", "B"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[2] == "| 10 | 3 +- 2 | 3 +- 1 |"  # pooled: A's seeds 1 and 5, B's 2 and 4
+    # per-seed means A 2, 7 and B 2, 5: differences 0 and +2
+    assert out[-1].startswith("paired by seed, A - B") and out[-1].endswith("+0, +2 (1 +- 1; 1 of 2 seeds above)")
+    assert compare_runs.main([arm("a0", "missing"), arm("b0", "b1")]) == 2
+    assert "no metrics.csv" in capsys.readouterr().err
