@@ -22,8 +22,9 @@ mkdir -p runs "$out"
 { nvidia-smi --query-gpu=name,memory.used --format=csv,noheader; echo "kernel $(uname -r)"; } 2>/dev/null \
   | tee -a "$out/log.txt"
 # the command is stopped after JSNN_JOB_SECONDS (default 560: the tool's 600-s limit minus packing), so the
-# artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one
-timeout "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 | tee -a "$out/log.txt"
+# artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one. train.py
+# answers the SIGTERM by pausing after its current chunk (checkpointed); -k bounds that wait to 15 s, then KILL
+timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
 echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1)" | tee -a "$out/log.txt"
