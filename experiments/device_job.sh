@@ -7,7 +7,7 @@
 # compilation cache (runs/xla-cache: a resumed command on the same warm machine skips compilation), runs the
 # command with its output in $OUT/log.txt, then packs runs/ without checkpoints and cache (metrics, curves, best
 # models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
-# (124: stopped by the time limit).
+# (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 if [[ ! -d /tmp/site/mujoco ]]; then
