@@ -257,7 +257,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
             due = (not checkpoint_minutes or last_checkpoint is None
                    or (time.time() - last_checkpoint) / 60.0 >= checkpoint_minutes)
             if finished or time_up or due or stopping:
-                ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor}, host)
+                _save_checkpoint(ckpt, steps, host_view(state), best_actor, host, pending)
                 last_checkpoint = time.time()
             _write_best_models(out, best_actor, config.seeds)
             _write_progress(out, config, host)
@@ -277,9 +277,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
                           >= checkpoint_minutes):
             t0 = time.time()  # inside a group that outlasts checkpoint_minutes: save its snapshots with the state
             mid = {**host, "steps": steps, "wall_seconds": wall_at_start + time.time() - start}
-            ckpt.save(steps, {"train": host_view(state), "best_actor": best_actor,
-                              "pending_actor": jax.tree.map(lambda *xs: np.stack(xs), *[p for _, p, _, _ in pending])},
-                      {**mid, "pending": _pending_to_host(pending)})
+            _save_checkpoint(ckpt, steps, host_view(state), best_actor, mid, pending)
             last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
             if stopping:
@@ -337,14 +335,20 @@ def _evaluate_slots(config, evaluate, params_slots: list, key_slots: list):
     return jax.tree.map(lambda *xs: np.concatenate(xs), *results)
 
 
-def _pending_to_host(pending) -> list[dict[str, Any]]:
-    """The JSON part of the snapshots awaiting evaluation (their actors go into the checkpoint's arrays)."""
-    return [{"step": step, "sps": sps, "metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()}}
-            for step, _, metrics, sps in pending]
+def _save_checkpoint(ckpt: CheckpointDir, steps: int, train_state, best_actor, host: dict[str, Any], pending) -> None:
+    """The full training state at `steps`; with the snapshots awaiting evaluation where a group is unfinished
+    (their actors stacked into the arrays, the rest as host.json's "pending"; `_pending_from_host` reads them)."""
+    tree = {"train": train_state, "best_actor": best_actor}
+    if pending:
+        tree["pending_actor"] = jax.tree.map(lambda *xs: np.stack(xs), *[p for _, p, _, _ in pending])
+        host = {**host, "pending": [{"step": step, "sps": sps,
+                                     "metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()}}
+                                    for step, _, metrics, sps in pending]}
+    ckpt.save(steps, tree, host)
 
 
 def _pending_from_host(entries: list[dict[str, Any]], actors) -> list[tuple[int, Any, dict[str, np.ndarray], float]]:
-    """Inverse of `_pending_to_host`, with the stacked actors restored from the checkpoint."""
+    """The pending snapshots `_save_checkpoint` wrote, with their stacked actors restored from the checkpoint."""
     return [(e["step"], jax.tree.map(lambda x, g=g: x[g], actors),
              {k: np.asarray(v, np.float32) for k, v in e["metrics"].items()}, e["sps"])
             for g, e in enumerate(entries)]

@@ -64,7 +64,8 @@ def test_ddpg_updates_match_stable_baselines3():
     update = jax.jit(trainer.update_on_batch)
 
     env = gym.make("Hopper-v4")
-    model = load_script("experiments/peers/sb3_ddpg.py").make_model(env, buffer_size=1000, learning_starts=0, device="cpu", seed=0)
+    peer = load_script("experiments/peers/sb3_ddpg.py")
+    model = peer.make_model(env, buffer_size=1000, learning_starts=0, device="cpu", seed=0)
     model.set_logger(configure(None, []))  # train() logs its losses; no output
     torch.set_num_threads(1)
     _to_torch(actor, model.actor.mu)
