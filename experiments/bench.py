@@ -368,7 +368,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--skip", nargs="*", default=[], choices=PARTS, help="parts to leave out")
     ap.add_argument("--env", default=None, help="jsnn training robot (default hopper; quick: inverted_pendulum)")
-    ap.add_argument("--envs-per-seed", type=int, default=40)
+    ap.add_argument("--envs-per-seed", type=int, default=8, help="training layout (default 8: train.py's on a GPU)")
     ap.add_argument("--train-chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
     ap.add_argument("--train-chunks", type=int, default=2)
     ap.add_argument("--update-scan", type=int, default=50, help="updates per jitted call in the jsnn update timing")

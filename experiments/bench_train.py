@@ -4,7 +4,7 @@ For each (algo, envs_per_seed): build the study's config for the robot, compile 
 `--chunks` chunks of `--chunk-steps` environment steps per seed after learning starts (compile excluded;
 block_until_ready). Prints a markdown table with the projected wall-clock of 1M steps per seed.
 
-    python experiments/bench_train.py                         # GPU: hopper, 5 seeds, envs_per_seed 40
+    python experiments/bench_train.py                         # GPU: hopper, 5 seeds, envs_per_seed 8 and 40
     python experiments/bench_train.py --quick                 # CPU smoke run (tiny networks)
 """
 
@@ -62,7 +62,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
     p.add_argument("--algos", nargs="+", default=["ddpg", "fsddpg"])
-    p.add_argument("--envs-per-seed", nargs="+", type=int, default=[40])
+    p.add_argument("--envs-per-seed", nargs="+", type=int, default=[8, 40],
+                   help="layouts to time (default: train.py's GPU default 8, and 40)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
     p.add_argument("--chunks", type=int, default=2)

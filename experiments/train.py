@@ -2,11 +2,11 @@
 
 The study's hyperparameters for (algo, env) come from experiments/configs/<algo>_<env>.yaml; `--config FILE`
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
-`envs_per_seed` defaults to 40 environments per seed with as many updates per vector step (the study's one
-update per environment step, 40x fewer sequential environment steps), after an early phase at 8 that ends ~9k
-steps after learning starts (`early_steps`, `early_envs_per_seed`; Hopper 10k, HalfCheetah 20k), and 25
-snapshots are evaluated per batched rollout (`eval_group`, 10 on a CPU), and the spiking neurons run as fused
-Pallas kernels (`neuron_kernel=pallas`; "scan" on a CPU); on a CPU envs_per_seed defaults to 1.
+`envs_per_seed` defaults to 8 environments per seed with as many updates per vector step (the study's one update
+per environment step, 8x fewer sequential environment steps; 40 learned markedly slower on HalfCheetah and pinned a
+quarter of Hopper's actors, RESULTS.md), 25 snapshots are evaluated per batched rollout (`eval_group`, 10 on a
+CPU), and the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas`; "scan" on a CPU); on a CPU
+envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-GPU_ENVS_PER_SEED = 40
-# ... after an early phase at 8 envs/seed that lasts GPU_EARLY_LEARNING_STEPS past learning_starts, rounded up to
-# eval_every (Hopper: 10k steps, HalfCheetah: 20k): 40 from the start pins a quarter of DDPG's seeds (RESULTS.md,
-# "Seed collapse"; checked on Hopper with 10k)
-GPU_EARLY_LEARNING_STEPS, GPU_EARLY_ENVS_PER_SEED = 9_000, 8
+# environments per seed on a GPU: as fast to learn per environment step as the study's one on HalfCheetah DDPG (4
+# paired seeds to 200k), where 40 learned markedly slower (RESULTS.md, "How many environments per seed"); 40 from
+# the first step also pinned a quarter of DDPG's actors on Hopper ("Seed collapse"). A larger layout is a
+# `--set envs_per_seed=N` away (with `early_steps` / `early_envs_per_seed` for an early phase at 8)
+GPU_ENVS_PER_SEED = 8
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
 GPU_EVAL_GROUP = 25
@@ -95,19 +95,7 @@ def build_config(args):
     env = args.env.lower()
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())
-    if gpu_layout and not explicit & {"early_steps", "early_envs_per_seed"} and (early := gpu_early_phase(config)):
-        config = config.replace(early_steps=early, early_envs_per_seed=GPU_EARLY_ENVS_PER_SEED)
     return config
-
-
-def gpu_early_phase(config) -> int:
-    """Steps of the GPU default's early phase for `config`: learning_starts + GPU_EARLY_LEARNING_STEPS rounded up
-    to a multiple of eval_every, or 0 where that leaves no main phase or the early layout does not divide the
-    config's steps."""
-    steps = -(-(config.learning_starts + GPU_EARLY_LEARNING_STEPS) // config.eval_every) * config.eval_every
-    n = GPU_EARLY_ENVS_PER_SEED
-    fits = steps < config.total_steps and config.eval_every % n == 0 and config.learning_starts % n == 0
-    return steps if fits else 0
 
 
 @contextlib.contextmanager

@@ -244,9 +244,9 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         finalize_run(tmp_path / "bare")
 
 
-def test_gpu_default_layout_has_an_early_phase(monkeypatch):
-    """On a GPU train.py defaults to 40 envs/seed after an early phase at 8 (Hopper: 10k steps); explicit layouts
-    are kept as given."""
+def test_gpu_default_layout(monkeypatch):
+    """On a GPU train.py defaults to 8 envs/seed with 8 updates per vector step (one per environment step), no early
+    phase, 25 snapshots per evaluation and the Pallas neurons; explicit settings are kept as given."""
     import jax
 
     train_cli = load_script("experiments/train.py")
@@ -256,21 +256,19 @@ def test_gpu_default_layout_has_an_early_phase(monkeypatch):
     assert (cpu.envs_per_seed, cpu.early_steps, cpu.eval_group) == (1, 0, 10)
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     gpu = build()
-    assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (40, 40, 10000, 8)
+    assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps) == (8, 8, 0)
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
     assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas")
     assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
-    assert build("--set", "eval_every=4000").early_steps == 12000  # rounded up to a multiple of eval_every
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     forced = build("--layout", "gpu")  # the GPU's layout on a CPU (its seed merges with GPU-trained seeds)
     assert forced.replace(neuron_kernel="pallas") == gpu and forced.neuron_kernel == "scan"
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert build("--layout", "cpu").replace(neuron_kernel="scan") == cpu
     cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
-    assert cheetah.learning_starts == 10000 and cheetah.early_steps == 20000  # ~9k steps of learning at 8 envs
-    assert build("--steps", "10000").early_steps == 0  # no main phase would be left
-    assert build("--set", "early_steps=0").early_steps == 0
-    assert (build("--set", "envs_per_seed=8").envs_per_seed, build("--set", "envs_per_seed=8").early_steps) == (8, 0)
+    assert (cheetah.envs_per_seed, cheetah.learning_starts % 8, cheetah.eval_every % 8) == (8, 0, 0)
+    wide = build("--set", "envs_per_seed=40", "--set", "early_steps=10000")  # the older layout, on request
+    assert (wide.envs_per_seed, wide.updates_per_step, wide.early_steps, wide.early_envs_per_seed) == (40, 40, 10000, 8)
 
 
 @pytest.mark.slow
