@@ -107,11 +107,12 @@ def test_at_the_limit_a_cpu_rollout_finishes():
 
 
 def test_train_cli_stops_before_compiling(tmp_path, capsys):
-    """21 HalfCheetah seeds x 40 envs (the GPU layout) on the CPU: a clear error at start, not a hang at 20k steps
-    (the early 8-env layout alone would pass)."""
+    """21 HalfCheetah seeds x 40 envs (the shipped models' layout) on the CPU: a clear error at start, not a hang at
+    20k steps (its early 8-env layout alone would pass)."""
     train_cli = load_script("experiments/train.py")
 
     rc = train_cli.main(["--env", "halfcheetah", "--algo", "ddpg", "--layout", "gpu", "--seeds", "21",
+                         "--set", "envs_per_seed=40", "--set", "early_steps=20000",
                          "--out", str(tmp_path / "run"), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "training: 840 halfcheetah environments" in err and "exceed 824" in err, err
