@@ -19,10 +19,10 @@ import sys
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
-# environments per seed on a GPU: as fast to learn per environment step as the study's one on HalfCheetah DDPG (4
-# paired seeds to 200k), where 40 learned markedly slower (RESULTS.md, "How many environments per seed"); 40 from
-# the first step also pinned a quarter of DDPG's actors on Hopper ("Seed collapse"). A larger layout is a
-# `--set envs_per_seed=N` away (with `early_steps` / `early_envs_per_seed` for an early phase at 8)
+# environments per seed on a GPU: as fast to learn per environment step as the study's one on HalfCheetah DDPG
+# (5 paired seeds to 200k, 4 ahead of 40), where 40 learned markedly slower (RESULTS.md, "How many environments
+# per seed"); 40 from the first step also pinned a quarter of DDPG's actors on Hopper ("Seed collapse"). A larger
+# layout is a `--set envs_per_seed=N` away (with `early_steps` / `early_envs_per_seed` for an early phase at 8)
 GPU_ENVS_PER_SEED = 8
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
@@ -85,8 +85,7 @@ def build_config(args):
     if args.config:
         explicit |= set(config_lib.read_file(args.config))
     gpu_defaults = args.layout == "gpu" or (args.layout == "auto" and jax.default_backend() == "gpu")
-    gpu_layout = gpu_defaults and "envs_per_seed" not in explicit
-    if gpu_layout:
+    if gpu_defaults and "envs_per_seed" not in explicit:
         overrides.append(f"envs_per_seed={GPU_ENVS_PER_SEED}")
     if gpu_defaults and "eval_group" not in explicit:
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
