@@ -12,6 +12,7 @@ from scripts import load_script
 bench_envs = load_script("experiments/bench_envs.py")
 
 
+@pytest.mark.slow  # ~19 s cold on 2 cores; kept out of the default run for CI's 15-minute budget
 def test_program_steps_the_batch_it_was_built_for():
     """lower_mjx + compile + time_mjx: the compiled rollout moves every env of the batch."""
     env = envs.make("inverted_pendulum")

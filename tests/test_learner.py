@@ -295,7 +295,8 @@ def test_adopt_carries_learning_and_replay_into_the_new_layout():
         make_train(cfg, StandInEnv(2), agent)
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "fsddpg"])
+# FS-DDPG's twin compiles ~27 s cold on 2 cores: slow (CI's 15 minutes); DDPG's stays in the default run
+@pytest.mark.parametrize("algo", ["ddpg", pytest.param("fsddpg", marks=pytest.mark.slow)])
 def test_paired_update_schedule_gives_the_sequential_numbers(algo):
     """update_schedule="paired" (losses.paired_gradients: independent passes batched in pairs) against the
     sequential E15-E18 update of the same state and batch: new parameters, optimiser states and metrics."""

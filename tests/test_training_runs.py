@@ -88,6 +88,7 @@ def _pendulum_config(**kw):
     return config_lib.from_dict(values)
 
 
+@pytest.mark.slow  # ~100 s cold on 2 cores, out of the default run for CI's 15 min (resume is tested below)
 def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path):
     """A run paused inside the early phase (TrainConfig.early_config: the first 2000 steps at 2 envs per seed,
     then 4) resumes in its layout; paused again right after the switch, it resumes in the main layout; the
@@ -202,6 +203,7 @@ def _check_finalize_equals_final_evaluation(run, final):
     assert load_bounds(run)[0].shape == (4,)
 
 
+@pytest.mark.slow  # ~73 s cold on 2 cores, out of the default run for CI's 15 minutes (pytest -m slow)
 def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_path):
     # learning_starts = eval_every: the first chunk only collects (a good checkpoint), the second diverges.
     cfg = _pendulum_config(learning_rate=1e30, learning_starts=1000)
