@@ -88,14 +88,13 @@ def _pendulum_config(**kw):
     return config_lib.from_dict(values)
 
 
-@pytest.mark.slow  # ~100 s cold on 2 cores, out of the default run for CI's 15 min (resume is tested below)
+@pytest.mark.slow  # ~100 s cold on 2 cores: out of the default run for CI's 15 minutes (pytest -m slow)
 def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path):
     """A run paused inside the early phase (TrainConfig.early_config: the first 2000 steps at 2 envs per seed,
     then 4) resumes in its layout; paused again right after the switch, it resumes in the main layout; the
-    result equals the uninterrupted run's. Also: the checkpoint cadence, run-directory safety, finalize."""
+    result equals the uninterrupted run's. Also: the checkpoint cadence. (Run-directory safety and finalize are
+    checked in the default run, by the test below.)"""
     cfg = _pendulum_config(early_steps=2000, early_envs_per_seed=2)
-    with pytest.raises(RunDirError, match="nothing to resume"):
-        train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
     # the full run checkpoints only after its first group and at the end (checkpoint_minutes not reached)
     full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False, checkpoint_minutes=1e6)
     steps_saved = sorted(d.name for d in (tmp_path / "full" / "checkpoints").glob("step_*"))
@@ -111,10 +110,6 @@ def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path)
     # a paused run already leaves each seed's best model beside its metrics (written after every group)
     assert all((part / "best" / f"seed_{s}").is_dir() for s in range(cfg.seeds))
     assert not list((part / "best").glob("*.saving"))
-    with pytest.raises(RunDirError, match="--resume"):
-        train_run(cfg, part, progress=False, tensorboard=False)
-    with pytest.raises(RunDirError, match="batch_size"):  # refused before anything compiles
-        train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
     paused = train_run(cfg, part, progress=False, tensorboard=False, resume=True, max_minutes=0.0)
     assert not paused.finished and paused.steps == 2000  # checkpointed after the switch: the main layout
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
@@ -124,16 +119,18 @@ def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path)
     for a, b in zip(rows_full, rows_part, strict=True):
         for k in ("step", "seed", "eval_return_mean", "critic_loss", "actor_loss", "q_mean", "learn_steps"):
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
-    _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
 
 
 def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monkeypatch):
     """Groups that outlast checkpoint_minutes (the CPU's one-env layout) checkpoint between chunks, with the
     snapshots awaiting evaluation; killed there, the run resumes from that chunk and evaluates its groups exactly
-    as the uninterrupted run does."""
+    as the uninterrupted run does. Also: run-directory safety (nothing to resume, no overwrite without --resume,
+    a changed config refused before compiling) and finalize."""
     import jsnn.run as run_lib
 
     cfg = _pendulum_config(eval_group=3, seeds=1)
+    with pytest.raises(RunDirError, match="nothing to resume"):
+        train_run(cfg, tmp_path / "empty", progress=False, tensorboard=False, resume=True)
     full = train_run(cfg, tmp_path / "full", progress=False, tensorboard=False, checkpoint_minutes=1e6)
     check_finite, chunks = run_lib._check_finite, []
 
@@ -151,6 +148,10 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert chunks == [1000, 2000, 3000] and not (part / "metrics.csv").exists()  # no group was evaluated
     host = json.loads((part / "checkpoints" / "step_000002000" / "host.json").read_text())
     assert host["steps"] == 2000 and [e["step"] for e in host["pending"]] == [1000, 2000]
+    with pytest.raises(RunDirError, match="--resume"):
+        train_run(cfg, part, progress=False, tensorboard=False)
+    with pytest.raises(RunDirError, match="batch_size"):  # refused before anything compiles
+        train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
     assert resumed.finished
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
@@ -170,6 +171,7 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     monkeypatch.setattr(run_lib, "_check_finite", check_finite)
     resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
 
 
 def test_train_cli_pauses_on_sigterm():
