@@ -6,7 +6,10 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+from types import SimpleNamespace
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -212,6 +215,45 @@ def test_divergence_stops_with_step_and_seed_and_keeps_last_good_checkpoint(tmp_
     with pytest.raises(TrainingDiverged, match=r"step 2000 in seed 0"):
         train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
     assert (tmp_path / "run" / "checkpoints" / "LATEST").read_text().strip() == "step_000001000"
+
+
+def test_non_finite_parameters_stop_the_run_at_their_chunk_keeping_the_last_good_checkpoint(tmp_path, monkeypatch):
+    """The default run's divergence check (the slow test above diverges for real): the trained actor is poisoned
+    after the second chunk, as a diverged update leaves it; the real check must stop the run there, name the step
+    and the seed, and leave the first chunk's checkpoint as the one to resume from. Same config as the resume test
+    above, so it compiles nothing new."""
+    import jsnn.run as run_lib
+
+    check_finite = run_lib._check_finite
+
+    def poisoned_after_the_second_chunk(state, metrics, step):
+        if step == 2000:
+            state = state.replace(actor=jax.tree.map(lambda x: x.at[0].set(jnp.nan), state.actor))
+        check_finite(state, metrics, step)
+
+    monkeypatch.setattr(run_lib, "_check_finite", poisoned_after_the_second_chunk)
+    cfg = _pendulum_config(eval_group=3, seeds=1)
+    with pytest.raises(TrainingDiverged, match=r"non-finite actor parameters at step 2000 in seed 0"):
+        train_run(cfg, tmp_path / "run", progress=False, tensorboard=False, checkpoint_minutes=1e-9)
+    assert (tmp_path / "run" / "checkpoints" / "LATEST").read_text().strip() == "step_000001000"
+
+
+def test_check_finite_names_the_loss_or_parameters_and_the_first_bad_seed():
+    """run._check_finite on host arrays: NaN losses of a chunk without updates are expected, not divergence."""
+    import jsnn.run as run_lib
+
+    ok = np.ones((3, 4), np.float32)
+    state = SimpleNamespace(actor={"w": ok.copy()}, critic={"w": ok.copy()})
+    quiet = {"learn_steps": np.array([0, 0, 0]), "critic_loss": np.full(3, np.nan), "actor_loss": np.full(3, np.nan)}
+    run_lib._check_finite(state, quiet, 1000)
+    bad_loss = {"learn_steps": np.array([5, 5, 5]), "critic_loss": np.array([1.0, np.inf, np.nan]),
+                "actor_loss": np.zeros(3)}
+    with pytest.raises(TrainingDiverged, match=r"non-finite critic_loss \(inf\) at step 7000 in seed 1"):
+        run_lib._check_finite(state, bad_loss, 7000)
+    learned = {"learn_steps": np.array([5, 5, 5]), "critic_loss": np.zeros(3), "actor_loss": np.zeros(3)}
+    state.critic["w"][2, 1] = np.inf
+    with pytest.raises(TrainingDiverged, match=r"non-finite critic parameters at step 3000 in seed 2"):
+        run_lib._check_finite(state, learned, 3000)
 
 
 def test_ddpg_learns_inverted_pendulum(tmp_path):
