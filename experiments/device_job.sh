@@ -24,7 +24,13 @@ mkdir -p runs "$out"
 # the command is stopped after JSNN_JOB_SECONDS (default 560: the tool's 600-s limit minus packing), so the
 # artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one. train.py
 # answers the SIGTERM by pausing after its current chunk (checkpointed); -k bounds that wait to 15 s, then KILL
-timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 | tee -a "$out/log.txt"
+# Known noise is dropped from the output (the tool returns only its last 12,000 characters) by a line-buffered grep
+# outside timeout's process group, so that what the command printed before a timeout still comes back; a filter
+# inside the command (`cmd | grep -v ...`) is killed with it and loses its buffer (session 21). JSNN_LOG_DROP=''
+# keeps every line.
+drop=${JSNN_LOG_DROP-"compiler attribute 'settotalmass' is deprecated|cuda_timer\.cc:[0-9]+\] Delay kernel timed out"}
+timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 \
+  | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
 echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1)" | tee -a "$out/log.txt"
