@@ -16,7 +16,7 @@ mkdir -p "$(dirname "$out")"
 parts=" ${JSNN_DIAG_PARTS:-1 2 3 4 5 6 7 8} "
 want() { [[ $parts == *" $1 "* ]]; }
 part() { local limit=$1; shift; echo "=== $* (limit ${limit}s)" | tee -a "$out"; timeout "$limit" "$@" 2>&1 \
-  | grep -v "^WARNING\|Failed to import\|warn(" | tee -a "$out"; }
+  | grep --line-buffered -v "^WARNING\|Failed to import\|warn(" | tee -a "$out"; }
 graphs="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 graphs+=" --xla_gpu_graph_min_graph_size=1"
 nvidia-smi --query-gpu=name,memory.used --format=csv,noheader | tee -a "$out"
