@@ -16,6 +16,7 @@ import pytest
 from scripts import load_script
 
 from jsnn import config as config_lib
+from jsnn.evaluate import summarise_bounds
 from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
 TINY = dict(seeds=2, total_steps=2000, eval_every=1000, eval_episodes=2, final_eval_episodes=3, learning_starts=500,
@@ -206,6 +207,14 @@ def _check_finalize_equals_final_evaluation(run, final):
     assert again["training_device"] == final["device"]
     assert json.loads((run / "final_eval.json").read_text())["returns"] == again["returns"]
     assert load_bounds(run)[0].shape == (4,)
+    # experiments/diagnose/batch_rounding.py's two layouts of the final evaluation's episodes: the training's is the
+    # one final_eval.json and bounds.npz were written from (bounds: start-dependent, unlike the pendulum's returns)
+    layouts = load_script("experiments/diagnose/batch_rounding.py").final_evaluation_layouts(run)
+    trained = layouts["training layout"]
+    np.testing.assert_allclose(trained.episode_return, final["returns"], rtol=1e-6)
+    for got, saved in zip((summarise_bounds(trained)[k] for k in ("s_min", "s_max")), load_bounds(run)):
+        np.testing.assert_allclose(got, saved, rtol=1e-6)
+    assert layouts["one batch"].episode_return.shape == trained.episode_return.shape
 
 
 @pytest.mark.slow  # ~73 s cold on 2 cores, out of the default run for CI's 15 minutes (pytest -m slow)
