@@ -28,28 +28,40 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
 
     from jsnn import config as config_lib
     from jsnn.agents import make_agent
+    from jsnn.neurons import host_kernel
     from jsnn.run import make_env
     from jsnn.train import make_train
 
     n = envs_per_seed
     preset_env = env_name if config_lib.preset_path(algo, env_name).is_file() else "hopper"
     cfg_overrides = [f"env={env_name}", f"seeds={seeds}", f"envs_per_seed={n}", f"learning_starts={n}",
-                     f"eval_every={chunk_steps}", f"total_steps={chunk_steps * (chunks + 1)}"] + list(overrides or [])
+                     f"eval_every={chunk_steps}", f"total_steps={chunk_steps * (chunks + 1)}",
+                     f"neuron_kernel={host_kernel()}"] + list(overrides or [])  # train.py's default kernel
     cfg = config_lib.load(algo, preset_env, overrides=cfg_overrides)
     env, benv = make_env(cfg)
     d = env.observation_size
     bounds = (np.full(d, -1.0, np.float32), np.full(d, 1.0, np.float32)) if algo == "fsddpg" else None
     trainer = make_train(cfg, benv, make_agent(cfg, env.action_size, bounds))
+    label = f"{algo} {n} envs/seed"
+    t_start = time.perf_counter()
+
+    def progress(what: str):  # to stderr as it happens, so a command stopped by a time limit still says how far
+        print(f"[bench_train] {label}: {what} at {time.perf_counter() - t_start:.1f} s", file=sys.stderr, flush=True)
+
     state = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(0), cfg.seeds))
+    jax.block_until_ready(state)
+    progress("initialised")
     vector_steps = cfg.eval_every // n
     t0 = time.perf_counter()
     state, _ = trainer.chunk_seeds(state, vector_steps)  # compile + first chunk (learning from step n)
     jax.block_until_ready(state)
     compile_s = time.perf_counter() - t0
+    progress("compiled and ran the first chunk")
     t0 = time.perf_counter()
-    for _ in range(chunks):
+    for i in range(chunks):
         state, metrics = trainer.chunk_seeds(state, vector_steps)
-    jax.block_until_ready(state)
+        jax.block_until_ready(state)
+        progress(f"timed chunk {i + 1} of {chunks}")
     dt = (time.perf_counter() - t0) / chunks
     sps = cfg.eval_every / dt
     updates = vector_steps * cfg.updates_per_step
