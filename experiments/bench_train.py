@@ -19,10 +19,11 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 
 def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, chunk_steps: int, chunks: int,
-                     overrides: list[str] | None = None) -> dict:
+                     overrides: list[str] | None = None, neuron_kernel: str | None = None) -> dict:
     """Compile one training chunk of `chunk_steps` env steps per seed (learning from the first vector step),
     then time `chunks` more. Returns env-steps/s per seed (`sps`) and all seeds (`sps_all`), ms per update
-    (all seeds together), compile s (compile + first chunk) and the config used."""
+    (all seeds together), compile s (compile + first chunk) and the config used. `neuron_kernel` None: train.py's
+    default for this machine (`jsnn.neurons.host_kernel`)."""
     import jax
     import numpy as np
 
@@ -36,13 +37,13 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     preset_env = env_name if config_lib.preset_path(algo, env_name).is_file() else "hopper"
     cfg_overrides = [f"env={env_name}", f"seeds={seeds}", f"envs_per_seed={n}", f"learning_starts={n}",
                      f"eval_every={chunk_steps}", f"total_steps={chunk_steps * (chunks + 1)}",
-                     f"neuron_kernel={host_kernel()}"] + list(overrides or [])  # train.py's default kernel
+                     f"neuron_kernel={neuron_kernel or host_kernel()}"] + list(overrides or [])
     cfg = config_lib.load(algo, preset_env, overrides=cfg_overrides)
     env, benv = make_env(cfg)
     d = env.observation_size
     bounds = (np.full(d, -1.0, np.float32), np.full(d, 1.0, np.float32)) if algo == "fsddpg" else None
     trainer = make_train(cfg, benv, make_agent(cfg, env.action_size, bounds))
-    label = f"{algo} {n} envs/seed"
+    label = f"{algo} {n} envs/seed" + (f", {cfg.neuron_kernel} kernel" if algo == "fsddpg" else "")
     t_start = time.perf_counter()
 
     def progress(what: str):  # to stderr as it happens, so a command stopped by a time limit still says how far
@@ -65,7 +66,7 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     dt = (time.perf_counter() - t0) / chunks
     sps = cfg.eval_every / dt
     updates = vector_steps * cfg.updates_per_step
-    return {"algo": algo, "env": env_name, "seeds": cfg.seeds, "envs_per_seed": n, "sps": sps,
+    return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "seeds": cfg.seeds, "envs_per_seed": n, "sps": sps,
             "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
             "updates_per_step": cfg.updates_per_step, "batch_size": cfg.batch_size, "config": cfg}
 
@@ -76,6 +77,8 @@ def main(argv=None):
     p.add_argument("--algos", nargs="+", default=["ddpg", "fsddpg"])
     p.add_argument("--envs-per-seed", nargs="+", type=int, default=[8, 40],
                    help="layouts to time (default: train.py's GPU default 8, and 40)")
+    p.add_argument("--neuron-kernels", nargs="+", choices=("scan", "pallas"), default=None,
+                   help="FS-DDPG's neuron kernels to time side by side (default: train.py's, Pallas on a GPU)")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
     p.add_argument("--chunks", type=int, default=2)
@@ -92,13 +95,15 @@ def main(argv=None):
     dev = jax.devices()[0]
     print(f"## training throughput: {args.env}, {args.seeds} seeds vmapped; JAX {jax.__version__}, "
           f"{jax.default_backend()} `{dev.device_kind}`")
-    print("| algo | envs/seed | updates/vector step | batch | env-steps/s per seed | env-steps/s all seeds |"
+    print("| algo | neuron kernel | envs/seed | updates/vector step | batch | env-steps/s per seed | env-steps/s all seeds |"
           " ms per update (all seeds) | compile s | projected 1M steps/seed (min) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for algo in args.algos:
-        for n in args.envs_per_seed:
-            r = measure_training(algo, args.env, args.seeds, n, args.chunk_steps, args.chunks, extra)
-            print(f"| {algo} | {n} | {r['updates_per_step']} | {r['batch_size']} | {r['sps']:,.0f} | "
+        kernels = (args.neuron_kernels or [None]) if algo == "fsddpg" else [None]  # DDPG has no neurons
+        for n, kernel in ((n, k) for n in args.envs_per_seed for k in kernels):
+            r = measure_training(algo, args.env, args.seeds, n, args.chunk_steps, args.chunks, extra, kernel)
+            shown = r["neuron_kernel"] if algo == "fsddpg" else "-"
+            print(f"| {algo} | {shown} | {n} | {r['updates_per_step']} | {r['batch_size']} | {r['sps']:,.0f} | "
                   f"{r['sps_all']:,.0f} | {r['ms_per_update']:.3f} | {r['compile_s']:.1f} | "
                   f"{1e6 / r['sps'] / 60:.1f} |", flush=True)
 
