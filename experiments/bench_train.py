@@ -66,8 +66,8 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     dt = (time.perf_counter() - t0) / chunks
     sps = cfg.eval_every / dt
     updates = vector_steps * cfg.updates_per_step
-    return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "seeds": cfg.seeds, "envs_per_seed": n, "sps": sps,
-            "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
+    return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "seeds": cfg.seeds,
+            "envs_per_seed": n, "sps": sps, "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
             "updates_per_step": cfg.updates_per_step, "batch_size": cfg.batch_size, "config": cfg}
 
 
@@ -95,8 +95,8 @@ def main(argv=None):
     dev = jax.devices()[0]
     print(f"## training throughput: {args.env}, {args.seeds} seeds vmapped; JAX {jax.__version__}, "
           f"{jax.default_backend()} `{dev.device_kind}`")
-    print("| algo | neuron kernel | envs/seed | updates/vector step | batch | env-steps/s per seed | env-steps/s all seeds |"
-          " ms per update (all seeds) | compile s | projected 1M steps/seed (min) |")
+    print("| algo | neuron kernel | envs/seed | updates/vector step | batch | env-steps/s per seed |"
+          " env-steps/s all seeds | ms per update (all seeds) | compile s | projected 1M steps/seed (min) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for algo in args.algos:
         kernels = (args.neuron_kernels or [None]) if algo == "fsddpg" else [None]  # DDPG has no neurons
