@@ -67,7 +67,8 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     sps = cfg.eval_every / dt
     updates = vector_steps * cfg.updates_per_step
     return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "seeds": cfg.seeds,
-            "envs_per_seed": n, "sps": sps, "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
+            "envs_per_seed": n, "sps": sps, "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates,
+            "compile_s": compile_s,
             "updates_per_step": cfg.updates_per_step, "batch_size": cfg.batch_size, "config": cfg}
 
 
