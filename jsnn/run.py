@@ -290,7 +290,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         print(f"paused at step {steps} of {config.total_steps}; continue with --resume")
         return RunResult(out, False, steps, None)
 
-    final = _final_evaluation(config, evaluate, eval_root, best_actor, host, out)
+    final = _final_evaluation(config, evaluate, best_actor, host, out)
     return RunResult(out, True, steps, final)
 
 
@@ -437,33 +437,33 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
         host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
     evaluate = with_matmul_precision(make_evaluator(models.make_env(), models.agent, config.episode_length),
                                      config.matmul_precision)
-    final = _final_evaluation(config, evaluate, _eval_root(config), models.actor_params, host, out,
+    final = _final_evaluation(config, evaluate, models.actor_params, host, out,
                               extra={"steps_trained": steps, "training_device": device})
     return final
 
 
-def final_eval_key_slots(config: TrainConfig, eval_root: jax.Array) -> list[jax.Array]:
+def final_eval_key_slots(config: TrainConfig) -> list[jax.Array]:
     """The final evaluation's keys: ceil(final_eval_episodes / eval_episodes) slots of [S, eval_episodes, 2],
-    from `eval_root` folded with 2**31 - 1 (a step no training reaches)."""
-    final_root = jax.random.fold_in(eval_root, 2**31 - 1)
+    from the run's evaluation root (`_eval_root`) folded with 2**31 - 1 (a step no training reaches)."""
+    final_root = jax.random.fold_in(_eval_root(config), 2**31 - 1)
     slots = -(-config.final_eval_episodes // config.eval_episodes)
     return [_eval_keys(final_root, j, config.seeds, config.eval_episodes) for j in range(slots)]
 
 
-def final_episodes(config: TrainConfig, evaluate, eval_root: jax.Array, best_actor):
+def final_episodes(config: TrainConfig, evaluate, best_actor):
     """Each seed's best model on the final evaluation's keys, run in the evaluation layout of the whole run
     (`_evaluate_slots`: calls of eval_group slots): EpisodeResult [S, final_eval_episodes]."""
-    key_slots = final_eval_key_slots(config, eval_root)
+    key_slots = final_eval_key_slots(config)
     res = _evaluate_slots(config, evaluate, [best_actor] * len(key_slots), key_slots)  # [slots, S, E]
     return jax.tree.map(lambda x: np.moveaxis(x, 0, 1).reshape((config.seeds, -1) + x.shape[3:])
                         [:, :config.final_eval_episodes], res)
 
 
-def _final_evaluation(config, evaluate, eval_root, best_actor, host, out: pathlib.Path,
+def _final_evaluation(config, evaluate, best_actor, host, out: pathlib.Path,
                       extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Each seed's best model for final_eval_episodes episodes; final_eval.json, bounds.npz (the best models
     themselves are already in best/, written with the run's last evaluation group)."""
-    res = final_episodes(config, evaluate, eval_root, best_actor)
+    res = final_episodes(config, evaluate, best_actor)
     returns = res.episode_return  # [S, final_eval_episodes]
     final = {
         "env": config.env, "algo": config.algo, "episodes_per_seed": config.final_eval_episodes,

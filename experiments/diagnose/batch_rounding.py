@@ -5,7 +5,7 @@
    (on the CPU, XLA rounds a vmapped step's lanes differently by batch size and by a lane's place).
 2. With `--run DIR`: the run's best models on the training's final-evaluation keys, once all in one batch of
    final_eval_episodes per seed and once in the training's layout (`eval_group` slots x eval_episodes, as
-   `jsnn.run._final_evaluation` runs them), next to DIR/final_eval.json.
+   `jsnn.run.final_episodes` runs them), next to DIR/final_eval.json.
 
     python experiments/diagnose/batch_rounding.py [--env halfcheetah] [--batches 1 15 125] [--steps 10]
     python experiments/diagnose/batch_rounding.py --run runs/ddpg-halfcheetah-gpu8/seed_1 --batches
@@ -62,10 +62,9 @@ def final_evaluation_layouts(run_dir) -> dict:
     cfg = models.config
     evaluate = make_evaluator(models.make_env(), models.agent, cfg.episode_length)
     params = jax.tree.map(jnp.asarray, models.actor_params)
-    eval_root = run._eval_root(cfg)
-    keys = jnp.concatenate(run.final_eval_key_slots(cfg, eval_root), axis=1)[:, :cfg.final_eval_episodes]
+    keys = jnp.concatenate(run.final_eval_key_slots(cfg), axis=1)[:, :cfg.final_eval_episodes]
     return {"one batch": jax.tree.map(np.asarray, evaluate(params, keys)),
-            "training layout": run.final_episodes(cfg, evaluate, eval_root, params)}
+            "training layout": run.final_episodes(cfg, evaluate, params)}
 
 
 def main(argv=None) -> int:
