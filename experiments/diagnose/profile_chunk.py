@@ -2,7 +2,8 @@
 goes, kernel by kernel:
 
     python experiments/diagnose/profile_chunk.py [--algo fsddpg] [--seeds 5] [--envs-per-seed 40]
-        [--chunk-steps 5] [--buffer 0] [--top 40] [--trace-out DIR] [--set KEY=VALUE ...] [--quick]
+        [--chunk-steps 5] [--buffer 0] [--top 40] [--trace-out DIR] [--set KEY=VALUE ...]
+        [--neuron-kernel {scan,pallas}] [--quick]
 
 The chunk is compiled and run once, then run again under `jax.profiler.trace`; the trace's events (JAX writes
 them as `*.trace.json.gz`) are grouped by thread ("GPU stream" threads on a GPU) and by name, and the busiest
@@ -62,6 +63,8 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=40, help="names printed per thread")
     p.add_argument("--trace-out", default=None, help="keep the trace in this folder")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides")
+    p.add_argument("--neuron-kernel", choices=["scan", "pallas"], default=None,
+                   help="the spiking layers' kernel (default: the machine's, jsnn.neurons.host_kernel)")
     p.add_argument("--quick", action="store_true", help="tiny networks, InvertedPendulum (CPU check of the script)")
     args = p.parse_args(argv)
     import jax
