@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# The open FS-DDPG speed questions, for whichever card a lease brings (BENCHMARKS.md, sessions 22-24); run it
+# through the job wrapper, carrying .whl:
+#
+#   JSNN_JOB_SECONDS=550 bash experiments/device_job.sh bash experiments/diagnose/card_probe.sh
+#
+# H200: is XLA's autotuner (misled by the machine's unreliable GPU timer) why FS-DDPG's update is 13-28x slower
+#   there than on an H100? The 5-seed update with default flags, without autotuning, and without Triton GEMMs.
+# H100 (or any other card): issue 4's FS-DDPG training row at 40 envs/seed, then where a training chunk's time
+#   goes (profile_chunk.py: device time per kernel), then the vector step and its parts alone.
+set -uo pipefail
+cd "$(dirname "$0")/../.."
+nvidia-smi -L
+nvidia-smi --query-gpu=clocks.sm,clocks.max.sm,mig.mode.current --format=csv
+python3 -c "import jax; print('JAX', jax.__version__, jax.devices())"
+if nvidia-smi -L | grep -q H200; then
+  for flags in "" "--xla_gpu_autotune_level=0" "--xla_gpu_enable_triton_gemm=false"; do
+    echo "=== kernel_probe.py, XLA_FLAGS='$flags'"
+    XLA_FLAGS=$flags timeout 130 python3 experiments/diagnose/kernel_probe.py --kernels pallas scan --seeds 5 \
+      --repeats 2
+  done
+  echo "=== profile_chunk.py (default flags)"
+  timeout 150 python3 experiments/diagnose/profile_chunk.py --chunk-steps 5 --top 30
+else
+  timeout 200 python3 experiments/bench_train.py --algos fsddpg --envs-per-seed 40 --neuron-kernels pallas \
+    --chunk-steps 2000 --chunks 1
+  timeout 180 python3 experiments/diagnose/profile_chunk.py --chunk-steps 10 --top 30 --trace-out "${OUT:-/tmp}/trace"
+  timeout 150 python3 experiments/diagnose/vector_step_probe.py --algos fsddpg --steps 20 --chunk-buffers 0 \
+    --chunk-steps 10
+fi
