@@ -17,9 +17,11 @@ python3 -c "import jax; print('JAX', jax.__version__, jax.devices())"
 if nvidia-smi -L | grep -q H200; then
   for flags in "" "--xla_gpu_autotune_level=0" "--xla_gpu_enable_triton_gemm=false"; do
     echo "=== kernel_probe.py, XLA_FLAGS='$flags'"
-    XLA_FLAGS=$flags timeout 130 python3 experiments/diagnose/kernel_probe.py --kernels pallas scan --seeds 5 \
-      --repeats 2
+    XLA_FLAGS=$flags timeout 100 python3 experiments/diagnose/kernel_probe.py --kernels pallas --seeds 5 --repeats 2
   done
+  echo "=== kernel_probe.py --kernels scan, XLA_FLAGS='--xla_gpu_autotune_level=0'"
+  XLA_FLAGS=--xla_gpu_autotune_level=0 timeout 100 python3 experiments/diagnose/kernel_probe.py --kernels scan \
+    --seeds 5 --repeats 2
   echo "=== profile_chunk.py (default flags)"
   timeout 150 python3 experiments/diagnose/profile_chunk.py --chunk-steps 5 --top 30
 else
