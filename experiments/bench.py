@@ -126,12 +126,14 @@ def stablehlo_dot_flops(lowered) -> float:
 
 
 # ---------------------------------------------------------------------------------------------- jsnn update
-def update_config(quick: bool, seeds: int = 1):
+def update_config(quick: bool, seeds: int = 1, overrides: list[str] | None = None):
+    """Hopper FS-DDPG's config (study sizes; tiny with `quick`) for the update bench, with `--set` overrides."""
     from jsnn import config as config_lib
 
     extra = (["actor_hidden=[32,32]", "critic_hidden=[32,32]", "critic_state_hidden=32", "t_sim=8", "scan_unroll=1"]
              if quick else [])
-    return config_lib.load("fsddpg", "hopper", overrides=[f"seeds={seeds}", "total_steps=1000000"] + extra)
+    return config_lib.load("fsddpg", "hopper",
+                           overrides=[f"seeds={seeds}", "total_steps=1000000"] + extra + list(overrides or []))
 
 
 def make_update_bench(cfg, replay_rows: int, obs_size: int = OBS, n_act: int = ACT):
@@ -385,6 +387,9 @@ def main(argv=None):
     ap.add_argument("--sb3-learning-starts", type=int, default=1000)
     ap.add_argument("--matmul-n", type=int, default=8192)
     ap.add_argument("--mjx-steps", type=int, default=1000, help="control steps per timed call of the raw env")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="config override for jsnn's update and training benches (repeatable), e.g. scan_unroll=1 "
+                         "(the CPU's faster setting)")
     ap.add_argument("--out", default=None, help="also write the markdown here (rewritten as the run goes)")
     ap.add_argument("--compilation-cache", default=None,
                     help="persistent XLA compilation cache directory (a rerun on the same machine skips compiles)")
@@ -402,6 +407,13 @@ def main(argv=None):
         train_extra = ["actor_hidden=[16,16]", "critic_hidden=[16,16]", "critic_state_hidden=16", "t_sim=4",
                        "scan_unroll=1", "batch_size=16"]
     args.env = args.env or "hopper"
+    from jsnn.config import ConfigError
+
+    try:  # a bad --set fails here, before any peer or compilation runs
+        update_config(args.quick, args.seeds, args.overrides)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
+    train_extra += args.overrides
     skip = set(args.skip)
     if args.quick and "jax" not in sys.modules:  # compile fast, run slow: quick programs are tiny
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
@@ -436,12 +448,13 @@ def main(argv=None):
         versions.append(norse_mod.versions())
     if sb3_mod:
         versions.append(sb3_mod.versions().split(",")[0])
-    rep("Versions: " + "; ".join(versions) + f". Seeds vmapped: {args.seeds}.")
+    rep("Versions: " + "; ".join(versions) + f". Seeds vmapped: {args.seeds}."
+        + (f" jsnn config overrides: {', '.join(args.overrides)}." if args.overrides else ""))
     rep()
     results: dict[str, Any] = {}
 
     # ---- 1. update
-    ucfg = update_config(args.quick, args.seeds)
+    ucfg = update_config(args.quick, args.seeds, args.overrides)
     rep(f"## 1. One FS-DDPG update (batch {ucfg.batch_size}, T {ucfg.t_sim}, actor {list(ucfg.actor_hidden)}, "
         f"critic {ucfg.critic_state_hidden}+{ACT} -> {list(ucfg.critic_hidden[1:])}, Hopper sizes)")
     rep()
@@ -476,7 +489,7 @@ def main(argv=None):
         cases = [(1, args.precisions[0], k) for k in args.neuron_kernels]
         cases += [(args.seeds, p, k) for p in args.precisions for k in args.neuron_kernels]
         for seeds, prec, kernel in cases:
-            cfg = update_config(args.quick, seeds).replace(neuron_kernel=kernel)
+            cfg = update_config(args.quick, seeds, args.overrides).replace(neuron_kernel=kernel)
             r, err = _try(time_jsnn_update, cfg, seeds, args.update_scan, args.repeats, args.replay_rows, prec)
             jsnn_upd[(seeds, prec, kernel)] = r
             label = f"jsnn `Trainer.update`, jit, scan of {args.update_scan}, vmap, neuron kernel {kernel}"

@@ -42,7 +42,7 @@ def _is_number(cell: str) -> bool:
 @pytest.fixture(scope="module")
 def quick_output(tmp_path_factory):
     """One `bench.py --quick` run without its MJX parts (their CPU compiles take minutes; `-m slow` runs them)."""
-    stdout, _ = _run_quick(tmp_path_factory.mktemp("bench"), "--skip", "train", "mjx")
+    stdout, _ = _run_quick(tmp_path_factory.mktemp("bench"), "--skip", "train", "mjx", "--set", "t_sim=6")
     return stdout
 
 
@@ -62,6 +62,20 @@ def test_quick_prints_tables(quick_output):
     goals = [_row(text, g) for g in ("jsnn FS-DDPG update, 5 seeds", "jsnn DDPG training", "FS-DDPG update (5 seeds)")]
     assert all(g[-1] in ("PASS", "FAIL", "n/a") for g in goals)
     assert "Wall-clock of this run" in text
+
+
+def test_quick_set_overrides_the_update_config(quick_output):
+    """`--set t_sim=6` reaches jsnn's update (and the Norse peer's, which copies its sizes) and is reported."""
+    assert "jsnn config overrides: t_sim=6." in quick_output
+    assert re.search(r"## 1\. One FS-DDPG update \(batch \d+, T 6,", quick_output)
+
+
+def test_bad_set_fails_before_any_work():
+    proc = subprocess.run([sys.executable, str(BENCH), "--quick", "--set", "t_sim=abc"],
+                          cwd=ROOT, env={**os.environ, "JAX_PLATFORMS": "cpu"}, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and "--set" in proc.stderr and "t_sim" in proc.stderr, proc.stderr[-2000:]
+    assert "# jsnn vs the study's stack" not in proc.stdout
 
 
 def test_quick_peers_run_or_say_skipped(quick_output):
