@@ -160,20 +160,34 @@ class Trainer:
         diagnostics = losses.layer_diagnostics(self.agent, state.actor, state.critic, probe)
         return state, {**jax.tree.map(jnp.mean, metrics), **diagnostics}
 
-    def chunk(self, state: TrainState, num_vector_steps: int) -> tuple[TrainState, dict[str, jax.Array]]:
+    def chunk(self, state: TrainState, num_vector_steps: int,
+              start_steps: jax.Array | None = None) -> tuple[TrainState, dict[str, jax.Array]]:
         """`num_vector_steps` vector steps as one lax.scan, each followed by `learn` once the steps taken
-        reach learning_starts (before that, the update is skipped). Returns chunk-averaged metrics; update
-        metrics average over the vector steps that learned (NaN if none did)."""
+        reach learning_starts; before that the updates are skipped (a lax.cond, not computed and dropped).
+        `start_steps`: state.steps, passed unbatched when the chunk is vmapped over seeds (every seed has taken
+        the same steps), so that the cond stays a branch under vmap (`chunk_seeds`); None: state.steps.
+        Returns chunk-averaged metrics; update metrics average over the vector steps that learned (NaN if none
+        did)."""
+        start_steps = state.steps if start_steps is None else start_steps
+        n = self.config.envs_per_seed
 
-        def body(state, _):
+        learned_fields = lambda s: {f: getattr(s, f) for f in _LEARNED_FIELDS}
+
+        def learn(state):  # only the learned fields leave the branch: replay and envs are read there, not copied
+            state, metrics = self.learn(state)
+            return learned_fields(state), metrics
+
+        def skip(state):  # learn's outputs without its work: the fields as they are, zero metrics (masked below)
+            shapes = jax.eval_shape(self.learn, state)[1]
+            return learned_fields(state), jax.tree.map(lambda m: jnp.zeros(m.shape, m.dtype), shapes)
+
+        def body(state, i):
             state, step_metrics = self.vector_step(state)
-            learning = state.steps > self.config.learning_starts
-            learned, update_metrics = self.learn(state)
-            keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(learning, a, b), new, old)
-            state = state.replace(**{f: keep(getattr(learned, f), getattr(state, f)) for f in _LEARNED_FIELDS})
-            return state, {**step_metrics, **update_metrics, "learning": learning}
+            learning = start_steps + (i + 1) * n > self.config.learning_starts  # = state.steps > learning_starts
+            learned, update_metrics = jax.lax.cond(learning, learn, skip, state)
+            return state.replace(**learned), {**step_metrics, **update_metrics, "learning": learning}
 
-        state, metrics = jax.lax.scan(body, state, None, length=num_vector_steps)
+        state, metrics = jax.lax.scan(body, state, jnp.arange(num_vector_steps))
         learning = metrics.pop("learning")
         episodes = jnp.sum(metrics.pop("episodes"))
         returns = jnp.sum(metrics.pop("train_return_sum"))
@@ -220,7 +234,8 @@ class Trainer:
         """(state [S, ...], num_vector_steps) -> (state, metrics [S]); the state's buffers are donated."""
         def chunk(state, n):
             self.check_cpu_batch(jax.tree.leaves(state)[0].shape[0])  # this program's (device's) seeds
-            return jax.vmap(lambda s: self.chunk(s, n))(state)
+            start_steps = state.steps[0]  # the same for every seed; unbatched, so the warm-up skips the updates
+            return jax.vmap(lambda s: self.chunk(s, n, start_steps))(state)
 
         fn = with_matmul_precision(chunk, self.config.matmul_precision)
         if self.mesh is not None:  # every device runs the vmapped chunk on its block of seeds

@@ -337,3 +337,51 @@ def test_paired_update_schedule_gives_the_sequential_numbers(algo):
         moved = jax.tree.leaves(jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), getattr(seq, field),
                                              getattr(state, field)))
         assert max(moved) > 1e-6, field
+
+
+def _eqns(jaxpr):
+    """Every equation of `jaxpr` and of the jaxprs inside its equations (scan bodies, cond branches, pjit)."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _eqns(inner)
+
+
+def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_starts():
+    """A training chunk straddling learning_starts (2 seeds vmapped, 8 vector steps of 2 envs, learning after
+    step 10) gives the state of the plain loop `vector_step`, then `learn` when steps > learning_starts, seed by
+    seed; and the warm-up vector steps branch around the updates (a lax.cond that vmap keeps) instead of
+    computing them and dropping the result."""
+    from jsnn.run import make_env
+    from jsnn.train import _LEARNED_FIELDS, make_train
+
+    cfg = _tiny_config("ddpg", seeds=2, envs_per_seed=2, learning_starts=10, total_steps=16, eval_every=16)
+    env, benv = make_env(cfg)
+    trainer = make_train(cfg, benv, make_agent(cfg, env.action_size))
+    state0 = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(5), 2))
+    seed_state = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
+    expected = []
+    vector_step, learn = jax.jit(trainer.vector_step), jax.jit(trainer.learn)
+    for i in range(2):
+        s = seed_state(state0, i)
+        for _ in range(8):
+            s, _ = vector_step(s)
+            if int(s.steps) > cfg.learning_starts:
+                s, _ = learn(s)
+        expected.append(s)
+    jaxpr = jax.make_jaxpr(trainer.chunk_seeds, static_argnums=1)(state0, 8)
+    state, metrics = trainer.chunk_seeds(state0, 8)
+    assert np.asarray(metrics["learn_steps"]).tolist() == [3, 3]  # after steps 12, 14, 16
+    for i in range(2):
+        got = seed_state(state, i)
+        assert int(got.updates) == 3 * cfg.updates_per_step == int(expected[i].updates)
+        for field in _LEARNED_FIELDS + ("replay", "key", "steps"):
+            jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+                         getattr(got, field), getattr(expected[i], field))
+    conds = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "cond"]
+    update_conds = [e for e in conds if any(x.primitive.name == "scan" and x.params["length"] == cfg.updates_per_step
+                                             for b in e.params["branches"] for x in _eqns(b.jaxpr))]
+    assert len(update_conds) == 1, f"{len(conds)} conds, {len(update_conds)} around the updates"
