@@ -22,6 +22,7 @@ Prints markdown tables (to stdout, and to --out) headed with the card's name and
     python experiments/bench.py --out bench.md       # GPU: the full run (peers need `pip install -e ".[peers]"`)
     python experiments/bench.py --quick              # CPU smoke run: tiny sizes; missing peers are skipped
     python experiments/bench.py --skip train mjx     # parts: norse, sb3, update, train, matmul, mjx
+    python experiments/bench.py --set scan_unroll=1  # jsnn config overrides (the CPU's faster recurrence)
 
 Peers whose packages are not importable are skipped and the table says so.
 """
