@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+from flax import struct
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -350,17 +351,53 @@ def _eqns(jaxpr):
                     yield from _eqns(inner)
 
 
+@struct.dataclass
+class _LinearState:
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    info: dict
+    metrics: dict
+
+
+class _LinearEnv:
+    """A batched stand-in for envs.BatchedEnv with the fields `Trainer` reads (it compiles in a moment, MJX in
+    tens of seconds): obs' = 0.9 obs + action, reward -|obs'|^2, an episode ends when |obs'_0| > 0.5 and restarts
+    from a random start."""
+
+    observation_size, action_size = 3, 1
+
+    def __init__(self, num_envs):
+        self.num_envs = num_envs
+
+    def _start(self, key):
+        return jax.random.uniform(key, (self.num_envs, 3), minval=-0.3, maxval=0.3)
+
+    def reset(self, key):
+        obs, zero = self._start(key), jnp.zeros(self.num_envs)
+        info = {"final_obs": obs, "episode_done": zero, "rng": key, "episode_return": zero}
+        return _LinearState(obs, zero, zero, info, {"completed_return": zero})
+
+    def step(self, state, action):
+        key, k_reset = jax.random.split(state.info["rng"])
+        nxt = 0.9 * state.obs + action
+        reward = -jnp.sum(nxt ** 2, axis=-1)
+        done = (jnp.abs(nxt[:, 0]) > 0.5).astype(jnp.float32)
+        ret = state.info["episode_return"] + reward
+        info = {"final_obs": nxt, "episode_done": done, "rng": key, "episode_return": ret * (1 - done)}
+        obs = jnp.where(done[:, None] > 0, self._start(k_reset), nxt)
+        return _LinearState(obs, reward, done, info, {"completed_return": ret * done})
+
+
 def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_starts():
     """A training chunk straddling learning_starts (2 seeds vmapped, 8 vector steps of 2 envs, learning after
     step 10) gives the state of the plain loop `vector_step`, then `learn` when steps > learning_starts, seed by
     seed; and the warm-up vector steps branch around the updates (a lax.cond that vmap keeps) instead of
     computing them and dropping the result."""
-    from jsnn.run import make_env
     from jsnn.train import _LEARNED_FIELDS, make_train
 
     cfg = _tiny_config("ddpg", seeds=2, envs_per_seed=2, learning_starts=10, total_steps=16, eval_every=16)
-    env, benv = make_env(cfg)
-    trainer = make_train(cfg, benv, make_agent(cfg, env.action_size))
+    trainer = make_train(cfg, _LinearEnv(2), make_agent(cfg, 1))
     state0 = trainer.init_seeds(jax.random.split(jax.random.PRNGKey(5), 2))
     seed_state = lambda tree, i: jax.tree.map(lambda x: x[i], tree)
     expected = []
@@ -375,10 +412,11 @@ def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_st
     jaxpr = jax.make_jaxpr(trainer.chunk_seeds, static_argnums=1)(state0, 8)
     state, metrics = trainer.chunk_seeds(state0, 8)
     assert np.asarray(metrics["learn_steps"]).tolist() == [3, 3]  # after steps 12, 14, 16
+    assert np.all(np.asarray(metrics["train_episodes"]) > 0)  # episodes ended (and restarted) inside the chunk
     for i in range(2):
         got = seed_state(state, i)
         assert int(got.updates) == 3 * cfg.updates_per_step == int(expected[i].updates)
-        for field in _LEARNED_FIELDS + ("replay", "key", "steps"):
+        for field in _LEARNED_FIELDS + ("replay", "env_state", "noise", "key", "steps"):
             jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
                          getattr(got, field), getattr(expected[i], field))
     conds = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "cond"]
