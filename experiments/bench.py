@@ -408,17 +408,17 @@ def main(argv=None):
         train_extra = ["actor_hidden=[16,16]", "critic_hidden=[16,16]", "critic_state_hidden=16", "t_sim=4",
                        "scan_unroll=1", "batch_size=16"]
     args.env = args.env or "hopper"
-    from jsnn.config import ConfigError
-
-    try:  # a bad --set fails here, before any peer or compilation runs
-        update_config(args.quick, args.seeds, args.overrides)
-    except ConfigError as e:
-        ap.error(f"--set: {e}")
     train_extra += args.overrides
     skip = set(args.skip)
     if args.quick and "jax" not in sys.modules:  # compile fast, run slow: quick programs are tiny
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
                                    " --xla_llvm_disable_expensive_passes=true").strip()
+    from jsnn.config import ConfigError  # imports jax: after the quick flags above
+
+    try:  # a bad --set fails here, before any peer or compilation runs
+        ucfg = update_config(args.quick, args.seeds, args.overrides)
+    except ConfigError as e:
+        ap.error(f"--set: {e}")
 
     import jax
 
@@ -455,7 +455,6 @@ def main(argv=None):
     results: dict[str, Any] = {}
 
     # ---- 1. update
-    ucfg = update_config(args.quick, args.seeds, args.overrides)
     rep(f"## 1. One FS-DDPG update (batch {ucfg.batch_size}, T {ucfg.t_sim}, actor {list(ucfg.actor_hidden)}, "
         f"critic {ucfg.critic_state_hidden}+{ACT} -> {list(ucfg.critic_hidden[1:])}, Hopper sizes)")
     rep()
