@@ -11,6 +11,8 @@ block_until_ready). Prints a markdown table with the projected wall-clock of 1M 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import pathlib
 import sys
 import time
@@ -85,6 +87,8 @@ def main(argv=None):
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--set", action="append", default=[], help="config override key=value")
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", default=None, metavar="PATH",
+                   help="also append each row to PATH as one JSON object per line (for scripts that pick a layout)")
     args = p.parse_args(argv)
 
     import jax
@@ -107,6 +111,11 @@ def main(argv=None):
             print(f"| {algo} | {shown} | {n} | {r['updates_per_step']} | {r['batch_size']} | {r['sps']:,.0f} | "
                   f"{r['sps_all']:,.0f} | {r['ms_per_update']:.3f} | {r['compile_s']:.1f} | "
                   f"{1e6 / r['sps'] / 60:.1f} |", flush=True)
+            if args.json:
+                row = {k: v for k, v in r.items() if k != "config"} | {"device": dev.device_kind,
+                                                                       "xla_flags": os.environ.get("XLA_FLAGS", "")}
+                with open(args.json, "a") as f:
+                    f.write(json.dumps(row) + "\n")
 
 
 if __name__ == "__main__":
