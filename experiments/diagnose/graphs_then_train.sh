@@ -5,23 +5,27 @@
 # command. Run through the job wrapper, carrying .whl, again and again on the warm machine: the A/B runs once
 # (its choice is kept in runs/xla-flags-choice), later commands only resume the training.
 #
-#   JSNN_JOB_SECONDS=560 bash experiments/device_job.sh bash experiments/diagnose/graphs_then_train.sh
+#   JSNN_JOB_SECONDS=560 bash experiments/device_job.sh bash experiments/diagnose/graphs_then_train.sh [TRAIN ARGS]
+#
+# TRAIN ARGS go to train.py (through reproduce.sh); JSNN_AB_ARGS to bench_train.py, JSNN_RUNS is the runs folder
+# (default runs): e.g. a CPU check of this script with JSNN_AB_ARGS=--quick and tiny networks in TRAIN ARGS.
 #
 # The A/B: `bench_train.py --algos fsddpg --envs-per-seed 8` (5 seeds, the GPU layout) with XLA's default
 # command buffers and with WHILE and CONDITIONAL added (whole scans and the warm-up cond become CUDA graphs).
 # Where even the fastest variant is too slow to train FS-DDPG (>= 5 ms per 5-seed update), the command's time
-# goes to DDPG's chunk and a profile of the FS-DDPG chunk instead.
+# goes to DDPG's chunk and a profile of the FS-DDPG chunk instead (JSNN_AB_MAX_MS: that bound).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 start=$(date +%s)
 job_s=${JSNN_JOB_SECONDS:-560}
 graphs="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 graphs+=" --xla_gpu_graph_min_graph_size=1"
-choice=runs/xla-flags-choice
-mkdir -p runs
+runs=${JSNN_RUNS:-runs}
+choice=$runs/xla-flags-choice ab=$runs/ab.jsonl
+mkdir -p "$runs"
 if [[ ! -f $choice ]]; then
   nvidia-smi -L
-  rm -f runs/ab.jsonl
+  rm -f "$ab"
   variants=("" "$graphs") steps=400 limit=200
   # H200s: FS-DDPG 13-28x slower per update than on an H100 (session 22); the autotuner lead, openxla/xla#26466
   if nvidia-smi -L | grep -q H200; then
@@ -30,18 +34,18 @@ if [[ ! -f $choice ]]; then
   for flags in "${variants[@]}"; do
     echo "=== bench_train.py fsddpg 8 envs/seed, XLA_FLAGS='$flags'"
     XLA_FLAGS=$flags timeout -k 5 $limit python3 experiments/bench_train.py --algos fsddpg --envs-per-seed 8 \
-      --chunk-steps $steps --chunks 1 --json runs/ab.jsonl
+      --chunk-steps $steps --chunks 1 --json "$ab" ${JSNN_AB_ARGS:-}
   done
-  python3 - "$choice" <<'EOF'
+  python3 - "$choice" "$ab" "${JSNN_AB_MAX_MS:-5}" <<'EOF'
 import json, pathlib, sys
-ab = pathlib.Path("runs/ab.jsonl")
+ab = pathlib.Path(sys.argv[2])
 rows = [json.loads(line) for line in ab.read_text().splitlines()] if ab.is_file() else []
 for r in rows:
     print(f"ab: {r['ms_per_update']:.3f} ms per update, {r['sps']:.0f} env-steps/s per seed, "
           f"compile {r['compile_s']:.0f} s, XLA_FLAGS='{r['xla_flags']}'")
 best = min(rows, key=lambda r: r["ms_per_update"]) if rows else {"xla_flags": "", "ms_per_update": 0.0}
 # 5 ms per 5-seed update is 1M steps in ~45 min of chunks; slower (the H200s' 48.9 ms) trains nothing worth it
-usable = best["ms_per_update"] < 5.0
+usable = best["ms_per_update"] < float(sys.argv[3])
 pathlib.Path(sys.argv[1]).write_text(best["xla_flags"] if usable else "unusable")
 print(f"ab: best XLA_FLAGS='{best['xla_flags']}'" + ("" if usable else ": too slow to train FS-DDPG on this card"))
 EOF
@@ -58,4 +62,4 @@ export XLA_FLAGS
 # what is left of this command, less the pause (a chunk, the pending evaluations, the checkpoint) and packing
 minutes=$(python3 -c "print(round(($job_s - ($(date +%s) - $start) - 100) / 60, 2))")
 echo "=== reproduce.sh hopper $minutes (FS-DDPG, 5 seeds), XLA_FLAGS='$XLA_FLAGS'"
-JSNN_ALGOS=fsddpg JSNN_MIN_START_MINUTES=2 bash experiments/reproduce.sh hopper "$minutes"
+JSNN_RUNS=$runs JSNN_ALGOS=fsddpg JSNN_MIN_START_MINUTES=2 bash experiments/reproduce.sh hopper "$minutes" -- "$@"
