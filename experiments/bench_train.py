@@ -82,7 +82,7 @@ def main(argv=None):
                    help="layouts to time (default: train.py's GPU default 8, and 40)")
     p.add_argument("--neuron-kernels", nargs="+", choices=("scan", "pallas"), default=None,
                    help="FS-DDPG's neuron kernels to time side by side (default: train.py's, Pallas on a GPU)")
-    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--seeds", type=int, default=None, help="seeds vmapped (default 5; --quick: 2)")
     p.add_argument("--chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
     p.add_argument("--chunks", type=int, default=2)
     p.add_argument("--set", action="append", default=[], help="config override key=value")
@@ -96,7 +96,9 @@ def main(argv=None):
     extra = list(args.set)
     if args.quick:
         extra += ["actor_hidden=[32,32]", "critic_hidden=[32,32]", "critic_state_hidden=32", "t_sim=8", "scan_unroll=1"]
-        args.chunk_steps, args.chunks, args.seeds = 400, 1, 2
+        args.chunk_steps, args.chunks = 400, 1
+    if args.seeds is None:
+        args.seeds = 2 if args.quick else 5
     dev = jax.devices()[0]
     print(f"## training throughput: {args.env}, {args.seeds} seeds vmapped; JAX {jax.__version__}, "
           f"{jax.default_backend()} `{dev.device_kind}`")
