@@ -30,6 +30,7 @@ robot=${JSNN_ROBOT:-hopper}
 graphs="--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL"
 graphs+=" --xla_gpu_graph_min_graph_size=1"
 runs=${JSNN_RUNS:-runs}
+export JSNN_MODELS=${JSNN_MODELS:-$runs/models}  # reproduce.sh's exports: never over the shipped models/
 ab=$runs/ab.jsonl
 mkdir -p "$runs"
 bench() {  # bench XLA_FLAGS [bench_train args]: one row, appended to $ab
