@@ -12,7 +12,7 @@
 #    H200 also without autotuning. Where even the fastest variant is too slow to train FS-DDPG (JSNN_AB_MAX_MS,
 #    default 5 ms per 5-seed update), the command's time goes to DDPG's chunk and a profile of the FS-DDPG chunk.
 # 2. The same bench for one seed with the chosen flags, and the layout (experiments/diagnose/ab_choice.py): all
-#    5 seeds in one run if 1M steps fit JSNN_LEASE_MINUTES (default 24: what a lease has left after the A/B), else
+#    5 seeds in one run if 1M steps fit JSNN_LEASE_MINUTES (default 20: what a lease has left after the A/B), else
 #    one run per seed if one seed fits (JSNN_SEED_RUNS=5: each finished for good, since a replay cannot outlive
 #    its machine), else the 5-seed run as far as it goes.
 # 3. reproduce.sh for JSNN_ROBOT (default hopper), FS-DDPG only, with the choices.
@@ -64,7 +64,7 @@ fi
 if [[ ! -f $runs/layout-choice ]]; then
   steps=400 limit=200
   bench "$flags" --seeds 1
-  python3 experiments/diagnose/ab_choice.py layout "$ab" --minutes "${JSNN_LEASE_MINUTES:-24}" > "$runs/layout-choice"
+  python3 experiments/diagnose/ab_choice.py layout "$ab" --minutes "${JSNN_LEASE_MINUTES:-20}" > "$runs/layout-choice"
 fi
 layout=$(cat "$runs/layout-choice")
 export XLA_FLAGS=$flags
