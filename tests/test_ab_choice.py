@@ -28,6 +28,10 @@ def test_flags_pick_the_fastest_many_seed_row_or_say_unusable(tmp_path, capsys):
     assert capsys.readouterr().out.strip() == "unusable"
     ab.main(["flags", str(tmp_path / "missing.jsonl")])  # every bench timed out: nothing to train with
     assert capsys.readouterr().out.strip() == "unusable"
+    ab.main(["seeds", path])
+    assert capsys.readouterr().out.strip() == "5"
+    ab.main(["seeds", str(tmp_path / "missing.jsonl")])  # the layout step then times 5 seeds itself
+    assert capsys.readouterr().out.strip() == "0"
 
 
 def test_layout_takes_all_seeds_if_they_finish_else_one_seed_runs_else_partial():
@@ -40,3 +44,4 @@ def test_layout_takes_all_seeds_if_they_finish_else_one_seed_runs_else_partial()
     assert ab.choose_layout([five_slow, one_fast], minutes=20) == "1"  # one seed: 9.2 min
     assert ab.choose_layout([five_slow, _row(1, 2.0, 500.0, "")], minutes=20) == "partial"  # one seed: 36.7 min
     assert ab.choose_layout([five_slow], minutes=20) == "partial"
+    assert ab.choose_layout([one_fast], minutes=20) == "1"  # no 5-seed row (A/B skipped): never "5"

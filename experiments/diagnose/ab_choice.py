@@ -2,6 +2,7 @@
 
     python experiments/diagnose/ab_choice.py flags AB.jsonl [--max-ms 5]    # XLA_FLAGS of the fastest 5-seed row
     python experiments/diagnose/ab_choice.py layout AB.jsonl --minutes M    # 5, 1 or partial (below)
+    python experiments/diagnose/ab_choice.py seeds AB.jsonl                 # the most seeds of any row (0: none)
 
 `flags` prints the XLA_FLAGS of the row with the fewest ms per update among the rows of the most seeds, or
 "unusable" when even that one takes `--max-ms` or more (FS-DDPG would train nothing worth the card's time).
@@ -24,12 +25,19 @@ def read_rows(path: str) -> list[dict]:
     return [json.loads(line) for line in p.read_text().splitlines() if line.strip()] if p.is_file() else []
 
 
+def fastest_per_seed_count(rows: list[dict]) -> dict[int, dict]:
+    """{seeds: the row of that many seeds with the fewest ms per update}."""
+    best: dict[int, dict] = {}
+    for r in rows:
+        if r["seeds"] not in best or r["ms_per_update"] < best[r["seeds"]]["ms_per_update"]:
+            best[r["seeds"]] = r
+    return best
+
+
 def fastest(rows: list[dict]) -> dict | None:
-    """The row with the fewest ms per update among those of the most seeds (the A/B's 5-seed rows)."""
-    if not rows:
-        return None
-    most = max(r["seeds"] for r in rows)
-    return min((r for r in rows if r["seeds"] == most), key=lambda r: r["ms_per_update"])
+    """The fastest row among those of the most seeds (the A/B's 5-seed rows); None without rows."""
+    best = fastest_per_seed_count(rows)
+    return best[max(best)] if best else None
 
 
 def projected_minutes(row: dict, steps: float = 1e6, eval_overhead: float = 0.1) -> float:
@@ -37,15 +45,13 @@ def projected_minutes(row: dict, steps: float = 1e6, eval_overhead: float = 0.1)
 
 
 def choose_layout(rows: list[dict], minutes: float, eval_overhead: float = 0.1) -> str:
-    by_seeds = {}
-    for r in rows:  # the fastest row per seed count
-        if r["seeds"] not in by_seeds or r["sps"] > by_seeds[r["seeds"]]["sps"]:
-            by_seeds[r["seeds"]] = r
+    """"5" only on a row of several seeds: a one-seed row says nothing about a run of all seeds."""
+    by_seeds = fastest_per_seed_count(rows)
     for seeds in sorted(by_seeds):
         print(f"ab_choice: {seeds} seed(s): 1M steps per seed in ~{projected_minutes(by_seeds[seeds], 1e6, eval_overhead):.1f}"
               f" min (XLA_FLAGS='{by_seeds[seeds]['xla_flags']}')", file=sys.stderr)
-    many = max(by_seeds) if by_seeds else None
-    if many is not None and projected_minutes(by_seeds[many], 1e6, eval_overhead) <= minutes:
+    many = max(by_seeds, default=1)
+    if many > 1 and projected_minutes(by_seeds[many], 1e6, eval_overhead) <= minutes:
         return "5"
     if 1 in by_seeds and projected_minutes(by_seeds[1], 1e6, eval_overhead) <= minutes:
         return "1"
@@ -54,13 +60,16 @@ def choose_layout(rows: list[dict], minutes: float, eval_overhead: float = 0.1) 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("flags", "layout"))
+    p.add_argument("what", choices=("flags", "layout", "seeds"))
     p.add_argument("ab", help="bench_train.py --json output")
     p.add_argument("--max-ms", type=float, default=5.0, help="flags: slowest usable ms per update (all seeds)")
     p.add_argument("--minutes", type=float, default=None, help="layout: card minutes a run may take")
     p.add_argument("--eval-overhead", type=float, default=0.1, help="layout: evaluations + compilation, fraction")
     args = p.parse_args(argv)
     rows = read_rows(args.ab)
+    if args.what == "seeds":
+        print(max(fastest_per_seed_count(rows), default=0))
+        return 0
     if args.what == "flags":
         for r in rows:
             print(f"ab_choice: {r['seeds']} seed(s), {r['ms_per_update']:.3f} ms per update, {r['sps']:.0f} env-steps/s"

@@ -63,6 +63,8 @@ if [[ $flags == unusable ]]; then
 fi
 if [[ ! -f $runs/layout-choice ]]; then
   steps=400 limit=200
+  # the A/B's 5-seed rows are not here when JSNN_XLA_FLAGS skipped it: time 5 seeds with those flags too
+  [[ $(python3 experiments/diagnose/ab_choice.py seeds "$ab") -gt 1 ]] || bench "$flags"
   bench "$flags" --seeds 1
   python3 experiments/diagnose/ab_choice.py layout "$ab" --minutes "${JSNN_LEASE_MINUTES:-20}" > "$runs/layout-choice"
 fi
