@@ -432,9 +432,11 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     from jsnn.models import load_models
     from jsnn.run import merge_runs
 
-    cfg = config_lib.from_dict(dict(TINY, env="inverted_pendulum", algo="fsddpg", seeds=1, total_steps=1000,
-                                    eval_every=500, learning_starts=200))
-    bounds = _bounds("inverted_pendulum")
+    from jsnn import notebook_utils as nb
+
+    # the notebooks' tiny FS-DDPG run: the same compiled programs (test_notebooks.py fills the compile cache)
+    cfg = nb.quickstart_config(True)
+    bounds, _ = nb.find_bounds(cfg.env)
     a, b = tmp_path / "seed0", tmp_path / "seed1"
     ra = train_run(cfg, a, bounds=bounds, progress=False, tensorboard=False)
     shutil.copytree(a, b)
@@ -458,7 +460,7 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
         np.testing.assert_array_equal(got[0], want_a[0])
         np.testing.assert_array_equal(got[1], want_b)
     rows = list(csv.DictReader((merged / "metrics.csv").open()))
-    assert sorted({r["seed"] for r in rows}) == ["0", "1"] and len(rows) == 4
+    assert sorted({r["seed"] for r in rows}) == ["0", "1"] and len(rows) == 2 * cfg.total_steps // cfg.eval_every
     sources = json.loads((merged / "merged_from.json").read_text())
     assert [(s["seed"], s["config_seed"], s["neuron_kernel"]) for s in sources] == [(0, 0, "scan"), (1, 1, "pallas")]
 
