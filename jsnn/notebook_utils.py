@@ -40,6 +40,7 @@ TINY_ENV_VAR = "JSNN_NOTEBOOK_TINY"
 GL_BACKENDS = ("egl", "osmesa")
 
 # The tiny run: InvertedPendulum, hidden 16, T_sim 6, a few thousand steps (CPU, compile-dominated).
+# (CI's merge test in tests/test_training_runs.py trains it too, to reuse these compiled programs.)
 TINY_OVERRIDES = dict(
     env="inverted_pendulum", seeds=1, total_steps=2000, eval_every=500, eval_episodes=2, final_eval_episodes=2,
     learning_starts=500, eval_group=1, episode_length=100, batch_size=32, buffer_size=10000,
