@@ -47,13 +47,14 @@ def projected_minutes(row: dict, steps: float = 1e6, eval_overhead: float = 0.1)
 def choose_layout(rows: list[dict], minutes: float, eval_overhead: float = 0.1) -> str:
     """"5" only on a row of several seeds: a one-seed row says nothing about a run of all seeds."""
     by_seeds = fastest_per_seed_count(rows)
-    for seeds in sorted(by_seeds):
-        print(f"ab_choice: {seeds} seed(s): 1M steps per seed in ~{projected_minutes(by_seeds[seeds], 1e6, eval_overhead):.1f}"
-              f" min (XLA_FLAGS='{by_seeds[seeds]['xla_flags']}')", file=sys.stderr)
-    many = max(by_seeds, default=1)
-    if many > 1 and projected_minutes(by_seeds[many], 1e6, eval_overhead) <= minutes:
+    needed = {seeds: projected_minutes(row, 1e6, eval_overhead) for seeds, row in sorted(by_seeds.items())}
+    for seeds, m in needed.items():
+        print(f"ab_choice: {seeds} seed(s): 1M steps per seed in ~{m:.1f} min "
+              f"(XLA_FLAGS='{by_seeds[seeds]['xla_flags']}')", file=sys.stderr)
+    many = max(needed, default=1)
+    if many > 1 and needed[many] <= minutes:
         return "5"
-    if 1 in by_seeds and projected_minutes(by_seeds[1], 1e6, eval_overhead) <= minutes:
+    if 1 in needed and needed[1] <= minutes:
         return "1"
     return "partial"
 
