@@ -8,6 +8,12 @@
 # command with its output in $OUT/log.txt, then packs runs/ without checkpoints and cache (metrics, curves, best
 # models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
 # (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
+#
+# The compilation cache also outlives the machine: it comes back as $OUT/xla-cache.tgz (if at most 16 MiB, the most
+# one file from $OUT may be; with .whl/'s 33 MiB it still fits the 64-MiB carry). Unpacked here into .xla-cache/
+# (git-ignored) and named in a later call's carry ([".whl", ".xla-cache"]), it seeds runs/xla-cache on a fresh
+# machine, whose programs then load instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by card,
+# JAX version and XLA flags, so H100 and H200 entries share the folder.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 if [[ ! -d /tmp/site/mujoco ]]; then
@@ -17,7 +23,8 @@ fi
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/runs/xla-cache
 export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in artifacts.tgz; copy them to models/
 out=${OUT:-/tmp/device-out}
-mkdir -p runs "$out"
+mkdir -p runs/xla-cache "$out"
+if [[ -d .xla-cache ]]; then cp -rn .xla-cache/. runs/xla-cache/; fi
 # the card, and the machine's kernel (4.4.0: gVisor, whose GPU proxy slows every kernel launch)
 { nvidia-smi --query-gpu=name,memory.used --format=csv,noheader; echo "kernel $(uname -r)"; } 2>/dev/null \
   | tee -a "$out/log.txt"
@@ -33,5 +40,10 @@ timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 \
   | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
-echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1)" | tee -a "$out/log.txt"
+tar czf "$out/xla-cache.tgz" -C runs/xla-cache .
+if (( $(stat -c %s "$out/xla-cache.tgz") > 16 * 1024 * 1024 )); then
+  echo "xla-cache.tgz over 16 MiB: not brought back" | tee -a "$out/log.txt"; rm -f "$out/xla-cache.tgz"
+fi
+echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1); xla-cache.tgz: $(du -h "$out/xla-cache.tgz" \
+  2>/dev/null | cut -f1)" | tee -a "$out/log.txt"
 exit "$rc"
