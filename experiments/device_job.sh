@@ -40,8 +40,8 @@ timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 \
   | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
-tar czf "$out/xla-cache.tgz" -C runs/xla-cache .
-if (( $(stat -c %s "$out/xla-cache.tgz") > 16 * 1024 * 1024 )); then
+tar czf "$out/xla-cache.tgz" -C runs/xla-cache . 2>/dev/null || rm -f "$out/xla-cache.tgz"
+if [[ -f $out/xla-cache.tgz ]] && (( $(stat -c %s "$out/xla-cache.tgz") > 16 * 1024 * 1024 )); then
   echo "xla-cache.tgz over 16 MiB: not brought back" | tee -a "$out/log.txt"; rm -f "$out/xla-cache.tgz"
 fi
 echo "exit $rc; artifacts: $(du -h "$out/artifacts.tgz" | cut -f1); xla-cache.tgz: $(du -h "$out/xla-cache.tgz" \
