@@ -127,10 +127,15 @@ def check_minutes(name: str, value: float | None) -> None:
         raise ValueError(f"{name} must be a finite number >= 0, got {value}")
 
 
+def _bounds_key(bounds) -> tuple | None:
+    """Encoder bounds (s_min, s_max) as the hashable key of the memoised programs (None: DDPG, no encoder)."""
+    return None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
+
+
 @functools.lru_cache(maxsize=4)
-def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> tuple[dict[TrainConfig, Any], Any]:
-    """The learner of each layout (TrainConfig.layout_at: the main config, and the early one if any) and the
-    batched evaluator of `config` with encoder `bounds_key` ((s_min, s_max) as tuples; None for DDPG).
+def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> dict[TrainConfig, Any]:
+    """The learner of each layout (TrainConfig.layout_at: the main config, and the early one if any) of `config`
+    with encoder `bounds_key` (`_bounds_key`).
 
     Memoised: a second train_run of the same config in one process (a resume, a notebook cell run again) reuses
     the jitted programs instead of tracing MJX again (seconds per program). They are pure functions of these
@@ -143,9 +148,27 @@ def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> tuple[dict
         trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
     for trainer in trainers.values():  # fail before compiling, not when the main layout starts
         trainer.check_cpu_batch(sharding.padded_size(config.seeds, mesh) // sharding.mesh_size(mesh))
-    evaluate = sharding.data_parallel(
+    return trainers
+
+
+@functools.lru_cache(maxsize=4)
+def _evaluator(config: TrainConfig, bounds_key: tuple | None, mesh):
+    """The batched evaluator (jsnn.evaluate.make_evaluator) of `config`'s environment and agent with encoder
+    `bounds_key`, under the run's matmul precision; memoised like `_programs`, so train_run, finalize_run and
+    `models_evaluator` of one config in one process share one jitted program (each new one traces MJX again)."""
+    bounds = None if bounds_key is None else tuple(np.asarray(b, np.float32) for b in bounds_key)
+    env = make_env(config)[0]
+    agent = make_agent(config, env.action_size, bounds)
+    return sharding.data_parallel(
         with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
-    return trainers, evaluate
+
+
+def models_evaluator(models):
+    """The one-device evaluator of trained `models` (jsnn.models.TrainedModels): their environment, agent and the
+    run's matmul precision; the very program a train_run of the same config used in this process."""
+    bounds = models.bounds if models.config.algo == "fsddpg" else None
+    return _evaluator(models.config, _bounds_key(None if bounds is None else (bounds["s_min"], bounds["s_max"])),
+                      None)
 
 
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,
@@ -188,8 +211,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         print(f"sharding {config.seeds} seeds over {sharding.describe(mesh)}"
               + (f" (padded to {seeds_padded} with copies of the last seed, dropped on the host)"
                  if seeds_padded != config.seeds else ""))
-    bounds_key = None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
-    trainers, evaluate = _programs(config, bounds_key, mesh)  # builds (no compile); may refuse the CPU batch
+    bounds_key = _bounds_key(bounds)
+    trainers = _programs(config, bounds_key, mesh)  # builds (no compile); may refuse the CPU batch
+    evaluate = _evaluator(config, bounds_key, mesh)
     prepare_run_dir(out, config, resume, force)
     if config.algo == "fsddpg":
         save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
@@ -435,9 +459,7 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
     if (out / PROGRESS_FILE).is_file():
         progress = json.loads((out / PROGRESS_FILE).read_text())
         host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
-    evaluate = with_matmul_precision(make_evaluator(models.make_env(), models.agent, config.episode_length),
-                                     config.matmul_precision)
-    final = _final_evaluation(config, evaluate, models.actor_params, host, out,
+    final = _final_evaluation(config, models_evaluator(models), models.actor_params, host, out,
                               extra={"steps_trained": steps, "training_device": device})
     return final
 

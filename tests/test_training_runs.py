@@ -175,7 +175,10 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     monkeypatch.setattr(run_lib, "_check_finite", check_finite)
     resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    before = run_lib._evaluator.cache_info()
     _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
+    after = run_lib._evaluator.cache_info()  # finalize and batch_rounding reused the training's evaluator
+    assert (after.hits - before.hits, after.misses) == (2, before.misses)
 
 
 def test_train_cli_pauses_on_sigterm():

@@ -55,12 +55,11 @@ def final_evaluation_layouts(run_dir) -> dict:
     import numpy as np
 
     from jsnn import run
-    from jsnn.evaluate import make_evaluator
     from jsnn.models import load_models
 
     models = load_models(run_dir)
     cfg = models.config
-    evaluate = make_evaluator(models.make_env(), models.agent, cfg.episode_length)
+    evaluate = run.models_evaluator(models)  # the training's program (and matmul precision)
     params = jax.tree.map(jnp.asarray, models.actor_params)
     keys = jnp.concatenate(run.final_eval_key_slots(cfg), axis=1)[:, :cfg.final_eval_episodes]
     return {"one batch": jax.tree.map(np.asarray, evaluate(params, keys)),
