@@ -1,4 +1,4 @@
-"""The diagnosis scripts that read run directories (experiments/diagnose/): counts from a written metrics.csv."""
+"""The diagnosis scripts (experiments/diagnose/): counts from a written metrics.csv; the compile-log reader."""
 
 from __future__ import annotations
 
@@ -68,3 +68,24 @@ def test_compare_runs_pools_single_seed_runs_and_pairs_them_by_seed(tmp_path, ca
     assert out[-1].startswith("paired by seed, A - B") and out[-1].endswith("+0, +2 (1 +- 1; 1 of 2 seeds above)")
     assert compare_runs.main([arm("a0", "missing"), arm("b0", "b1")]) == 2
     assert "no metrics.csv" in capsys.readouterr().err
+
+
+def test_compile_times_reads_jax_compile_log():
+    """compile_times.py's table comes from JAX's own `jax_log_compiles` messages: a fresh jitted function's
+    tracing, lowering and compilation are each found, under the function's name, and nothing leaks past the block."""
+    import jax
+    import jax.numpy as jnp
+
+    compile_times = load_script("experiments/diagnose/compile_times.py")
+
+    def probe_fn(x):
+        return jnp.sin(x) * 2.0
+
+    with compile_times.compile_log() as log:
+        jax.block_until_ready(jax.jit(probe_fn)(jnp.arange(7.0)))
+    assert {phase for (name, phase) in log.seconds if name == "probe_fn"} == {"tracing", "lowering", "compiling"}
+    assert all(s >= 0 for s in log.seconds.values())
+    assert not jax.config.jax_log_compiles
+    count = len(log.seconds)
+    jax.block_until_ready(jax.jit(lambda x: x + 1)(jnp.arange(3.0)))
+    assert len(log.seconds) == count

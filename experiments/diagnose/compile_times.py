@@ -13,7 +13,9 @@ from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import logging
+import os
 import pathlib
 import re
 import sys
@@ -42,13 +44,30 @@ class _CompileLog(logging.Handler):
                 self.seconds[(m.group(1), phase)] += float(sec.group(1))
 
 
+@contextlib.contextmanager
+def compile_log():
+    """`jax_log_compiles` on inside the block, its records summed into the yielded `_CompileLog` (not printed)."""
+    import jax
+
+    log, logger = _CompileLog(), logging.getLogger("jax")
+    was = (jax.config.jax_log_compiles, logger.propagate)
+    logger.addHandler(log)
+    logger.propagate = False
+    jax.config.update("jax_log_compiles", True)
+    try:
+        yield log
+    finally:
+        jax.config.update("jax_log_compiles", was[0])
+        logger.propagate = was[1]
+        logger.removeHandler(log)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", default="fsddpg", choices=["ddpg", "fsddpg"])
-    p.add_argument("--env", default="hopper")
+    p.add_argument("--env", default="hopper", choices=["hopper", "halfcheetah"])
     p.add_argument("--min-seconds", type=float, default=0.5, help="list programs with at least this much time")
     args = p.parse_args(argv)
-    import jax
     import numpy as np
 
     import envs
@@ -58,20 +77,16 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(ROOT / "tests"))
     from test_training_runs import TINY
 
-    log = _CompileLog()
-    logging.getLogger("jax").addHandler(log)
-    logging.getLogger("jax").propagate = False  # the table, not the log, is the output
-    jax.config.update("jax_log_compiles", True)
     cfg = config_lib.load(args.algo, args.env, overrides=[f"{k}={v}" for k, v in TINY.items()])
     d = envs.make(args.env).observation_size
     bounds = (np.full(d, -1.5, np.float32), np.full(d, 1.5, np.float32)) if args.algo == "fsddpg" else None
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, compile_log() as log:
         train_run(cfg, pathlib.Path(tmp) / "run", bounds=bounds, progress=False, tensorboard=False)
     wall = time.perf_counter() - t0
     programs = sorted({name for name, _ in log.seconds})
     total = {ph: sum(log.seconds[(n, ph)] for n in programs) for ph in PHASES}
-    print(f"XLA_FLAGS={__import__('os').environ.get('XLA_FLAGS', '')!r}; {args.algo} on {args.env}, TINY config")
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; {args.algo} on {args.env}, TINY config")
     print(f"{'program':24s}" + "".join(f"{ph:>11s}" for ph in PHASES))
     for name in programs:
         row = [log.seconds[(name, ph)] for ph in PHASES]
