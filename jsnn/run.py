@@ -132,6 +132,14 @@ def _bounds_key(bounds) -> tuple | None:
     return None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
 
 
+def _env_and_agent(config: TrainConfig, bounds_key: tuple | None):
+    """`config`'s (env, batched env, agent) with encoder bounds from `bounds_key`: what the memoised programs
+    are built from."""
+    bounds = None if bounds_key is None else tuple(np.asarray(b, np.float32) for b in bounds_key)
+    env, batched = make_env(config)
+    return env, batched, make_agent(config, env.action_size, bounds)
+
+
 @functools.lru_cache(maxsize=4)
 def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> dict[TrainConfig, Any]:
     """The learner of each layout (TrainConfig.layout_at: the main config, and the early one if any) of `config`
@@ -140,9 +148,7 @@ def _programs(config: TrainConfig, bounds_key: tuple | None, mesh) -> dict[Train
     Memoised: a second train_run of the same config in one process (a resume, a notebook cell run again) reuses
     the jitted programs instead of tracing MJX again (seconds per program). They are pure functions of these
     arguments, so sharing them changes no number."""
-    bounds = None if bounds_key is None else tuple(np.asarray(b, np.float32) for b in bounds_key)
-    env, batched = make_env(config)
-    agent = make_agent(config, env.action_size, bounds)
+    _, batched, agent = _env_and_agent(config, bounds_key)
     trainers = {config: make_train(config, batched, agent, mesh)}
     if (early := config.early_config()) is not None:
         trainers[early] = make_train(early, make_env(early)[1], agent, mesh)
@@ -156,9 +162,7 @@ def _evaluator(config: TrainConfig, bounds_key: tuple | None, mesh):
     """The batched evaluator (jsnn.evaluate.make_evaluator) of `config`'s environment and agent with encoder
     `bounds_key`, under the run's matmul precision; memoised like `_programs`, so train_run, finalize_run and
     `models_evaluator` of one config in one process share one jitted program (each new one traces MJX again)."""
-    bounds = None if bounds_key is None else tuple(np.asarray(b, np.float32) for b in bounds_key)
-    env = make_env(config)[0]
-    agent = make_agent(config, env.action_size, bounds)
+    env, _, agent = _env_and_agent(config, bounds_key)
     return sharding.data_parallel(
         with_matmul_precision(make_evaluator(env, agent, config.episode_length), config.matmul_precision), mesh)
 
@@ -166,9 +170,8 @@ def _evaluator(config: TrainConfig, bounds_key: tuple | None, mesh):
 def models_evaluator(models):
     """The one-device evaluator of trained `models` (jsnn.models.TrainedModels): their environment, agent and the
     run's matmul precision; the very program a train_run of the same config used in this process."""
-    bounds = models.bounds if models.config.algo == "fsddpg" else None
-    return _evaluator(models.config, _bounds_key(None if bounds is None else (bounds["s_min"], bounds["s_max"])),
-                      None)
+    b = models.bounds if models.config.algo == "fsddpg" else None
+    return _evaluator(models.config, None if b is None else _bounds_key((b["s_min"], b["s_max"])), None)
 
 
 def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple[Any, Any] | None = None,

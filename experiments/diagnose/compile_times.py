@@ -5,8 +5,8 @@ each jitted program, then the whole run's wall time. Compare XLA flags by runnin
     python experiments/diagnose/compile_times.py [--algo fsddpg] [--env hopper]
     XLA_FLAGS=--xla_backend_optimization_level=1 python experiments/diagnose/compile_times.py
 
-(BENCHMARKS.md "Session 30": -O1 compiled ~15% faster, but is not what users run). No compilation cache
-is used, so every program is compiled here.
+(BENCHMARKS.md "Session 30": -O1 compiled 2-27% faster in three paired runs, but is not what users run). No
+compilation cache is used, so every program is compiled here.
 """
 
 from __future__ import annotations
@@ -68,18 +68,14 @@ def main(argv=None) -> int:
     p.add_argument("--env", default="hopper", choices=["hopper", "halfcheetah"])
     p.add_argument("--min-seconds", type=float, default=0.5, help="list programs with at least this much time")
     args = p.parse_args(argv)
-    import numpy as np
-
-    import envs
     from jsnn import config as config_lib
     from jsnn.run import train_run
 
     sys.path.insert(0, str(ROOT / "tests"))
-    from test_training_runs import TINY
+    from test_training_runs import TINY, _bounds
 
     cfg = config_lib.load(args.algo, args.env, overrides=[f"{k}={v}" for k, v in TINY.items()])
-    d = envs.make(args.env).observation_size
-    bounds = (np.full(d, -1.5, np.float32), np.full(d, 1.5, np.float32)) if args.algo == "fsddpg" else None
+    bounds = _bounds(args.env) if args.algo == "fsddpg" else None
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp, compile_log() as log:
         train_run(cfg, pathlib.Path(tmp) / "run", bounds=bounds, progress=False, tensorboard=False)
