@@ -10,11 +10,14 @@ TensorBoard events and the learning curve are refreshed.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import fcntl
 import functools
 import json
 import math
+import os
 import pathlib
 import time
 from typing import Any, Callable
@@ -36,6 +39,7 @@ from jsnn.train import make_train, with_matmul_precision
 # numbers to float rounding): seeds trained on different machines (GPU, CPU) that differ only in these still merge
 EXECUTION_FIELDS = ("eval_group", "neuron_kernel")
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
+LOCK_FILE = ".train.lock"  # held (flock) by the one process training in a run directory; holds its pid
 
 
 class TrainingDiverged(RuntimeError):
@@ -92,6 +96,49 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
         raise RunDirError(f"nothing to resume in {out}: no config.json")
     out.mkdir(parents=True, exist_ok=True)
     config_lib.save(config, cfg_file)
+
+
+class RunLock:
+    """One training process per run directory: an exclusive `flock` on `out/.train.lock` (the kernel releases it
+    when the process ends, however it ends). `check()`, before a chunk's results are written, stops a run whose
+    directory was removed or replaced while it trained (another run may be writing there now)."""
+
+    def __init__(self, out: pathlib.Path):
+        self.path = out / LOCK_FILE
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(self._fd, 32).decode(errors="replace").strip() or "unknown"
+            os.close(self._fd)
+            raise RunDirError(f"{out} is in use by another training process (pid {holder}); wait for it to pause or"
+                              " finish (SIGTERM pauses it after its current chunk), or choose another --out") from None
+        os.ftruncate(self._fd, 0)
+        os.write(self._fd, str(os.getpid()).encode())
+        st = os.fstat(self._fd)
+        self._id = (st.st_dev, st.st_ino)
+
+    def check(self) -> None:
+        try:
+            st = os.stat(self.path)
+            same = (st.st_dev, st.st_ino) == self._id
+        except FileNotFoundError:
+            same = False
+        if not same:
+            raise RunDirError(f"{self.path.parent} was removed or replaced while this run trained: stopping without"
+                              " writing into it (what it trained since its last checkpoint there is lost)")
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = -1
+
+    def __enter__(self) -> "RunLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 def _changed_fields(a: dict[str, Any], b: dict[str, Any]) -> list[str]:
@@ -197,8 +244,18 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     (jsnn.sharding; padded with copies of the last seed where they do not divide, dropped wherever the host
     reads the state: checkpoints, snapshots, metrics); `shard=False` or JSNN_SHARDING=0 keeps everything on one
     device. Same numbers either way.
+
+    One process at a time trains in `out_dir` (`RunLock`: another gets a RunDirError naming the holder's pid).
     """
-    out = pathlib.Path(out_dir)
+    with contextlib.ExitStack() as held:  # the run directory's lock, released however the run ends
+        return _train_run(config, pathlib.Path(out_dir), held, bounds=bounds, resume=resume, force=force,
+                          max_minutes=max_minutes, checkpoint_minutes=checkpoint_minutes, progress=progress,
+                          tensorboard=tensorboard, shard=shard, stop_requested=stop_requested)
+
+
+def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStack, *, bounds, resume, force,
+               max_minutes, checkpoint_minutes, progress, tensorboard, shard, stop_requested) -> RunResult:
+    """train_run's body; the directory's RunLock goes on `held` once the directory is checked."""
     check_minutes("max_minutes", max_minutes)
     check_minutes("checkpoint_minutes", checkpoint_minutes)
     if config.algo == "fsddpg" and bounds is None:
@@ -218,6 +275,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     trainers = _programs(config, bounds_key, mesh)  # builds (no compile); may refuse the CPU batch
     evaluate = _evaluator(config, bounds_key, mesh)
     prepare_run_dir(out, config, resume, force)
+    lock = held.enter_context(RunLock(out))
     if config.algo == "fsddpg":
         save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
     trainer_at = lambda steps: trainers[config.layout_at(steps)]
@@ -263,6 +321,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
         sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
         split["chunks"] += chunk_seconds
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
+        lock.check()
         if bar is not None:
             bar.update(end - steps)
         steps = end

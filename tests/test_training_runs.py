@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import shutil
 from types import SimpleNamespace
 
@@ -17,7 +18,7 @@ from scripts import load_script
 
 from jsnn import config as config_lib
 from jsnn.evaluate import summarise_bounds
-from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
+from jsnn.run import RunDirError, RunLock, TrainingDiverged, finalize_run, load_bounds, train_run
 
 TINY = dict(seeds=2, total_steps=2000, eval_every=1000, eval_episodes=2, final_eval_episodes=3, learning_starts=500,
             eval_group=2, episode_length=50, batch_size=16, actor_hidden=[16, 16], critic_hidden=[16, 16],
@@ -156,6 +157,8 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
         train_run(cfg, part, progress=False, tensorboard=False)
     with pytest.raises(RunDirError, match="batch_size"):  # refused before anything compiles
         train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
+    with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
+        train_run(cfg, part, progress=False, tensorboard=False, resume=True)  # one process per directory
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
     assert resumed.finished
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
@@ -174,11 +177,33 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert not paused.finished and paused.steps == 1000 and not (tmp_path / "stopped" / "metrics.csv").exists()
     monkeypatch.setattr(run_lib, "_check_finite", check_finite)
     resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
+    # a run whose directory is removed and made again while it trains (another run's now) writes nothing there
+    replaced = tmp_path / "replaced"
+    monkeypatch.setattr(run_lib, "_check_finite", lambda *args: (shutil.rmtree(replaced), replaced.mkdir()))
+    with pytest.raises(RunDirError, match="removed or replaced"):
+        train_run(cfg, replaced, progress=False, tensorboard=False, checkpoint_minutes=1e-9)
+    monkeypatch.setattr(run_lib, "_check_finite", check_finite)
+    assert list(replaced.iterdir()) == []
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
     before = run_lib._evaluator.cache_info()
     _check_finalize_equals_final_evaluation(tmp_path / "full", full.final_eval)
     after = run_lib._evaluator.cache_info()  # finalize and batch_rounding reused the training's evaluator
     assert (after.hits - before.hits, after.misses) == (2, before.misses)
+
+
+def test_run_lock_admits_one_holder_and_notices_a_replaced_directory(tmp_path):
+    """RunLock (train_run's): a second holder is refused, naming the first one's pid; released (however the run
+    ended) it can be taken again; check() fails once the directory was removed and made again."""
+    with RunLock(tmp_path) as lock:
+        with pytest.raises(RunDirError, match=rf"in use by another training process \(pid {os.getpid()}\)"):
+            RunLock(tmp_path)
+        lock.check()
+    with RunLock(tmp_path) as lock:
+        shutil.rmtree(tmp_path)
+        tmp_path.mkdir()
+        with pytest.raises(RunDirError, match="removed or replaced"):
+            lock.check()
+        RunLock(tmp_path).release()  # the new directory's lock is free
 
 
 def test_train_cli_pauses_on_sigterm():
