@@ -81,8 +81,10 @@ def make_env(config: TrainConfig, num_envs: int | None = None):
     return env, batched
 
 
-def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force: bool) -> None:
-    """Refuse to mix runs: an existing directory with another config needs --force; --resume needs a run."""
+def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force: bool) -> "RunLock":
+    """Refuse to mix runs: an existing directory with another config needs --force; --resume needs a run. Returns
+    the directory's RunLock, taken before anything is written there (so a second process cannot --force its config
+    over a running one's)."""
     cfg_file = out / CONFIG_FILE
     if cfg_file.is_file():
         existing = json.loads(cfg_file.read_text())
@@ -95,7 +97,13 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
     elif resume:
         raise RunDirError(f"nothing to resume in {out}: no config.json")
     out.mkdir(parents=True, exist_ok=True)
-    config_lib.save(config, cfg_file)
+    lock = RunLock(out)
+    try:
+        config_lib.save(config, cfg_file)
+    except BaseException:
+        lock.release()
+        raise
+    return lock
 
 
 class RunLock:
@@ -255,7 +263,7 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
 
 def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStack, *, bounds, resume, force,
                max_minutes, checkpoint_minutes, progress, tensorboard, shard, stop_requested) -> RunResult:
-    """train_run's body; the directory's RunLock goes on `held` once the directory is checked."""
+    """train_run's body; the directory's RunLock (from prepare_run_dir) goes on `held`."""
     check_minutes("max_minutes", max_minutes)
     check_minutes("checkpoint_minutes", checkpoint_minutes)
     if config.algo == "fsddpg" and bounds is None:
@@ -274,8 +282,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
     bounds_key = _bounds_key(bounds)
     trainers = _programs(config, bounds_key, mesh)  # builds (no compile); may refuse the CPU batch
     evaluate = _evaluator(config, bounds_key, mesh)
-    prepare_run_dir(out, config, resume, force)
-    lock = held.enter_context(RunLock(out))
+    lock = held.enter_context(prepare_run_dir(out, config, resume, force))
     if config.algo == "fsddpg":
         save_bounds(out / BOUNDS_FILE, s_min=bounds[0], s_max=bounds[1])
     trainer_at = lambda steps: trainers[config.layout_at(steps)]

@@ -159,6 +159,10 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
         train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
     with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
         train_run(cfg, part, progress=False, tensorboard=False, resume=True)  # one process per directory
+    config_before = (part / "config.json").read_text()
+    with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
+        train_run(cfg.replace(tau=0.5), part, progress=False, tensorboard=False, force=True)
+    assert (part / "config.json").read_text() == config_before  # refused before writing anything there
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
     assert resumed.finished
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
