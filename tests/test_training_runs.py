@@ -18,7 +18,7 @@ from scripts import load_script
 
 from jsnn import config as config_lib
 from jsnn.evaluate import summarise_bounds
-from jsnn.run import RunDirError, RunLock, TrainingDiverged, finalize_run, load_bounds, train_run
+from jsnn.run import RunDirError, RunLock, TrainingDiverged, finalize_run, load_bounds, prepare_run_dir, train_run
 
 TINY = dict(seeds=2, total_steps=2000, eval_every=1000, eval_episodes=2, final_eval_episodes=3, learning_starts=500,
             eval_group=2, episode_length=50, batch_size=16, actor_hidden=[16, 16], critic_hidden=[16, 16],
@@ -159,10 +159,6 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
         train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
     with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
         train_run(cfg, part, progress=False, tensorboard=False, resume=True)  # one process per directory
-    config_before = (part / "config.json").read_text()
-    with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
-        train_run(cfg.replace(tau=0.5), part, progress=False, tensorboard=False, force=True)
-    assert (part / "config.json").read_text() == config_before  # refused before writing anything there
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
     assert resumed.finished
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
@@ -197,7 +193,13 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
 
 def test_run_lock_admits_one_holder_and_notices_a_replaced_directory(tmp_path):
     """RunLock (train_run's): a second holder is refused, naming the first one's pid; released (however the run
-    ended) it can be taken again; check() fails once the directory was removed and made again."""
+    ended) it can be taken again; check() fails once the directory was removed and made again. prepare_run_dir
+    takes it before writing: a second process cannot --force its config over a running run's."""
+    cfg = _pendulum_config()
+    with prepare_run_dir(tmp_path, cfg, resume=False, force=False):
+        with pytest.raises(RunDirError, match="in use by another training process"):
+            prepare_run_dir(tmp_path, cfg.replace(tau=0.5), resume=False, force=True)
+        assert config_lib.from_dict(json.loads((tmp_path / "config.json").read_text())) == cfg
     with RunLock(tmp_path) as lock:
         with pytest.raises(RunDirError, match=rf"in use by another training process \(pid {os.getpid()}\)"):
             RunLock(tmp_path)
