@@ -338,7 +338,11 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         finished = steps >= config.total_steps
         time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes
         stopping = not finished and stop_requested is not None and stop_requested()
-        if pending and (len(pending) >= config.eval_group or finished or time_up):
+        evaluating = len(pending) >= config.eval_group or finished or time_up
+        if bar is None and not evaluating:
+            group_step = min(steps + (config.eval_group - len(pending)) * config.eval_every, config.total_steps)
+            _chunk_line(steps, config.total_steps, sps, time.time() - start, group_step)
+        if evaluating:
             t0 = time.time()
             rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
             split["evaluation"] += time.time() - t0
@@ -629,6 +633,13 @@ def _log_line(rows, steps: int, total: int, sps: float, elapsed: float, split: d
     where = ", ".join(f"{k} {v:.0f} s" for k, v in split.items())
     print(f"step {steps}/{total}: eval return {np.mean(last):.1f} +- {np.std(last):.1f} over seeds, "
           f"{sps:.0f} env-steps/s (all seeds), {elapsed / 60:.1f} min ({where})", flush=True)
+
+
+def _chunk_line(steps: int, total: int, sps: float, elapsed: float, group_step: int) -> None:
+    """One line per chunk inside an evaluation group when there is no progress bar, so that a log shows a run
+    training between its evaluation lines (the GPU layout evaluates every 25 chunks)."""
+    print(f"step {steps}/{total}: chunk at {sps:.0f} env-steps/s (all seeds), {elapsed / 60:.1f} min; next "
+          f"evaluation at step {group_step}", flush=True)
 
 
 def _progress(total: int, initial: int):

@@ -299,11 +299,15 @@ def test_check_finite_names_the_loss_or_parameters_and_the_first_bad_seed():
         run_lib._check_finite(state, learned, 3000)
 
 
-def test_ddpg_learns_inverted_pendulum(tmp_path):
+def test_ddpg_learns_inverted_pendulum(tmp_path, capsys):
     # learning_starts = eval_every: the first evaluation is of the untrained actor (no update yet).
     cfg = _pendulum_config(seeds=2, total_steps=10000, eval_every=1000, eval_group=10, learning_starts=1000,
                            envs_per_seed=8, batch_size=64, episode_length=200, eval_episodes=3, final_eval_episodes=3)
     result = train_run(cfg, tmp_path / "run", progress=False, tensorboard=False)
+    # without a progress bar the log has a line per chunk, not only one per evaluation group (here one group)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("step ")]
+    assert [line.split(":")[0] for line in lines] == [f"step {s}/10000" for s in range(1000, 10001, 1000)], lines
+    assert all("next evaluation at step 10000" in line for line in lines[:-1]) and "eval return" in lines[-1], lines
     rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
     untrained = np.asarray([float(r["eval_return_mean"]) for r in rows if int(r["step"]) == cfg.eval_every])
     best = np.asarray(result.final_eval["per_seed_mean"])
