@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import pathlib
 import signal
 import sys
@@ -128,7 +129,7 @@ def main(argv=None) -> int:
         print(f"config error: {e}", file=sys.stderr)
         return 2
     from envs import CpuBatchLimitError
-    from jsnn.models import BOUNDS_FILE
+    from jsnn.models import BOUNDS_FILE, MODELS_DIR
     from jsnn.run import RunDirError, TrainingDiverged, finalize_run, load_bounds, train_run
 
     out = pathlib.Path(args.out or f"runs/{config.algo}-{config.env}")
@@ -146,10 +147,13 @@ def main(argv=None) -> int:
         if args.bounds:
             bounds = load_bounds(args.bounds)
         elif not (args.resume and (out / BOUNDS_FILE).is_file()):
+            shipped = MODELS_DIR / f"{config.env}-ddpg"
             print("FS-DDPG needs the encoder's observation bounds (SPEC E11) from a trained DDPG run:\n"
                   f"  python experiments/train.py --env {config.env} --algo ddpg --out runs/ddpg-{config.env}\n"
-                  f"  python experiments/train.py --env {config.env} --bounds runs/ddpg-{config.env}",
-                  file=sys.stderr)
+                  f"  python experiments/train.py --env {config.env} --bounds runs/ddpg-{config.env}"
+                  + (f"\nor from the shipped DDPG models (the study's protocol, 5 seeds x 1M steps):\n"
+                     f"  python experiments/train.py --env {config.env} --bounds {os.path.relpath(shipped)}"
+                     if (shipped / BOUNDS_FILE).is_file() else ""), file=sys.stderr)
             return 2
     print(f"training {config.algo} on {config.env}: {config.seeds} seeds x {config.total_steps} steps, "
           f"{config.envs_per_seed} envs/seed, {config.updates_per_step} updates per vector step"

@@ -322,7 +322,8 @@ def test_cli_errors_are_clear(tmp_path, capsys):
     assert train_cli.main(["--env", "hopper", "--set", "batch_size=-3", "--out", str(tmp_path / "x")]) == 2
     assert "batch_size" in capsys.readouterr().err
     assert train_cli.main(["--env", "hopper", "--algo", "fsddpg", "--out", str(tmp_path / "y")]) == 2
-    assert "--algo ddpg" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--algo ddpg" in err and "--bounds models/hopper-ddpg" in err  # shipped: models/hopper-ddpg/bounds.npz
     for flag, value in (("--checkpoint-minutes", "-1"), ("--max-minutes", "nan")):
         with pytest.raises(SystemExit):
             train_cli.main(["--env", "hopper", flag, value])
