@@ -257,6 +257,10 @@ class MjxEnv(Env):
         else:
             terminated = ~s.healthy_fn(data)
         terminated = terminated | nonfinite_action | nonfinite_state
+        # a blown-up simulation (NaN/inf state) ends its episode with reward 0 and a zero observation, so neither
+        # poisons returns, replay or the best-model rule (CPU MuJoCo resets such a state with a warning)
+        reward = jnp.where(nonfinite_state, 0.0, reward)
+        obs = jnp.where(nonfinite_state, 0.0, obs)
 
         metrics = dict(state.metrics)
         metrics.update(reward_forward=reward_forward, reward_ctrl=reward_ctrl,

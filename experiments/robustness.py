@@ -141,6 +141,7 @@ def main(argv=None, agents=None):
     import numpy as np
 
     from jsnn import robustness as rb
+    from jsnn.checkpoint import atomic_write_text
 
     args = parse_args(argv)
     registry, selected = build_registry(args)
@@ -208,7 +209,7 @@ def main(argv=None, agents=None):
                 print(f"  -> {path}")
             results.append(res)
     timing["_last_run"] = {"experiments": [e.id for e in selected], "seconds": time.perf_counter() - t_all}
-    timing_file.write_text(json.dumps(timing, indent=2) + "\n")
+    atomic_write_text(timing_file, json.dumps(timing, indent=2) + "\n")
     print(f"done: {len(results)} experiment(s) in {time.perf_counter() - t_all:.1f} s -> {out}")
     return results
 

@@ -68,6 +68,7 @@ def save_pytree(path: pathlib.Path, tree: Any) -> None:
     it and renamed into place, so a run killed mid-save keeps the previous version."""
     path = pathlib.Path(path).absolute()
     tmp, old = path.with_name(path.name + ".saving"), path.with_name(path.name + ".old")
+    _recover_previous(path)
     for stale in (tmp, old):
         if stale.exists():
             shutil.rmtree(stale)
@@ -81,9 +82,17 @@ def save_pytree(path: pathlib.Path, tree: Any) -> None:
         shutil.rmtree(old)
 
 
+def _recover_previous(path: pathlib.Path) -> None:
+    """A save killed between its two renames leaves only `<path>.old`, the previous version: put it back."""
+    old = path.with_name(path.name + ".old")
+    if not path.exists() and old.exists():
+        old.rename(path)
+
+
 def restore_pytree(path: pathlib.Path, like: Any) -> Any:
     """Restore a pytree saved by `save_pytree` into the structure (and dtypes/shapes) of `like`."""
     path = pathlib.Path(path).absolute()
+    _recover_previous(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint not found: {path}")
     template = _flat_leaves(like)

@@ -302,4 +302,6 @@ def load(algo: str, env: str, config_file: str | None = None, overrides: list[st
 
 
 def save(cfg: TrainConfig, path: str | pathlib.Path) -> None:
-    pathlib.Path(path).write_text(json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")
+    from jsnn.checkpoint import atomic_write_text  # (orbax and jax: not needed to build or check a config)
+
+    atomic_write_text(pathlib.Path(path), json.dumps(cfg.to_dict(), indent=2, sort_keys=True) + "\n")

@@ -204,6 +204,9 @@ def load_models(path: str | pathlib.Path) -> TrainedModels:
     config = read_config(path).replace(neuron_kernel=host_kernel())
     bounds = read_bounds(path, required=config.algo == "fsddpg")
     seeds = seed_dirs(path)
+    if [k for k, _ in seeds] != list(range(config.seeds)):
+        raise ModelLoadError(f"{path / BEST_DIR} holds seeds {[k for k, _ in seeds]}, but config.json has seeds="
+                             f"{config.seeds}: best/ is not one run's (seed_0 ... seed_{config.seeds - 1} expected)")
     obs_size, action_size = _obs_action_sizes(config)
     if bounds is not None and bounds["s_min"].shape != (obs_size,):
         raise ModelLoadError(f"{path / BOUNDS_FILE}: bounds have shape {bounds['s_min'].shape}, but {config.env} "

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import math
 import pathlib
@@ -95,6 +96,8 @@ class Experiment:
       noise_kind, noise_indices, noise_c, noise_p: fixed sensor noise applied to every grid condition of a
         physics sweep (combined runs); noise_kind "" = none.
       actuators: for kind "actuator_gain": the actuators the factor applies to (empty = all).
+      torso_inertia: a torso-mass factor scales the torso's inertia too (default: a uniformly denser torso,
+        envs.PhysicsVariant.scale_torso_inertia); False changes the mass alone (E22 read literally).
       description: free text for tables and figures.
     The unperturbed reference condition (no noise, every factor 1) is always evaluated too.
     """
@@ -113,6 +116,7 @@ class Experiment:
     noise_c: float = 0.0
     noise_p: float = 0.0
     actuators: tuple[int, ...] = ()
+    torso_inertia: bool = True
     description: str = ""
 
     def __post_init__(self):
@@ -140,6 +144,8 @@ class Experiment:
         if self.noise_kind:
             parts.append(f"{self.noise_kind}{list(self.noise_indices)} c={self.noise_c:g}"
                          + (f" p={self.noise_p:g}" if self.noise_kind == "impulse" else ""))
+        if not self.torso_inertia:
+            parts.append("torso inertia unscaled")
         return ", ".join(parts)
 
     def with_overrides(self, **changes) -> "Experiment":
@@ -299,15 +305,29 @@ def experiment_from_dict(d: Mapping[str, Any], default_id: Optional[str] = None)
         out["physics"] = _physics(d["physics"])
     if "description" in d:
         out["description"] = str(d["description"])
+    if "torso_inertia" in d:
+        out["torso_inertia"] = _bool("torso_inertia", d["torso_inertia"])
     try:
         return _exp(out.pop("id"), out.pop("robot"), out.pop("kind"), out.pop("indices", ()), **out)
     except TypeError as err:
         raise ExperimentError(str(err)) from None
 
 
+def _bool(name: str, value: Any) -> bool:
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("true", "1", "yes"):
+        return True
+    if text in ("false", "0", "no"):
+        return False
+    raise ExperimentError(f"{name} must be true or false, got {value!r}")
+
+
 def parse_custom(text: str, number: int = 0) -> Experiment:
     """``"robot=hopper kind=awgn indices=0,1 c=0.1,1 [p=..] [id=..] [episodes=..] [episode_length=..]
-    [physics=torso_mass:2,friction:0.5] [noise_kind=awgn noise_indices=7 noise_c=0.1 noise_p=0]"``."""
+    [physics=torso_mass:2,friction:0.5] [noise_kind=awgn noise_indices=7 noise_c=0.1 noise_p=0]
+    [torso_inertia=false]"``."""
     d: dict[str, Any] = {}
     for token in text.split():
         if "=" not in token:
@@ -347,10 +367,10 @@ class Condition:
     unperturbed: bool
 
 
-def _variant(env, factors: Mapping[str, float], actuators: Sequence[int] = ()):
+def _variant(env, factors: Mapping[str, float], actuators: Sequence[int] = (), torso_inertia: bool = True):
     import envs
 
-    kw = dict(factors)
+    kw = dict(factors, scale_torso_inertia=torso_inertia)
     if "actuator_gain" in kw and actuators:
         gains = np.ones(env.action_size)
         gains[list(actuators)] = kw["actuator_gain"]
@@ -384,11 +404,12 @@ def build_conditions(exp: Experiment, env) -> list[Condition]:
     conds = [Condition(ref_c, ref_p, envs.SensorNoise.none(d), envs.PhysicsVariant(), True)]
     for c, p in exp.grid():
         if exp.kind == "awgn":
-            noise, variant = envs.SensorNoise.awgn(exp.indices, c, d), _variant(env, fixed)
+            noise, variant = envs.SensorNoise.awgn(exp.indices, c, d), _variant(env, fixed, (), exp.torso_inertia)
         elif exp.kind == "impulse":
-            noise, variant = envs.SensorNoise.impulse(exp.indices, c, p, d), _variant(env, fixed)
+            noise = envs.SensorNoise.impulse(exp.indices, c, p, d)
+            variant = _variant(env, fixed, (), exp.torso_inertia)
         else:
-            noise, variant = fixed_noise, _variant(env, {**fixed, exp.kind: c}, exp.actuators)
+            noise, variant = fixed_noise, _variant(env, {**fixed, exp.kind: c}, exp.actuators, exp.torso_inertia)
         conds.append(Condition(float(c), float(p), noise, variant, False))
     variants = [cd.variant for cd in conds[1:]]
     if any(not v.is_identity() for v in variants):
@@ -689,6 +710,16 @@ def compute_magnitudes(env, agent, params, *, episodes: int, episode_length: int
             "return_mean": float(np.mean(returns))}
 
 
+def params_digest(params) -> str:
+    """SHA-256 of a parameter pytree's leaves (shapes, dtypes and values): which models a cached file came from."""
+    h = hashlib.sha256()
+    for leaf in jax.tree_util.tree_leaves(params):
+        a = np.ascontiguousarray(np.asarray(leaf))
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def magnitudes_path(out_dir, robot: str) -> pathlib.Path:
     return pathlib.Path(out_dir) / f"magnitudes_{robot}.json"
 
@@ -697,12 +728,17 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
                                episode_length: int = 1000, seed: int = 0, source: str = "",
                                recompute: bool = False, log=print) -> np.ndarray:
     """M for ``robot`` from ``<out_dir>/magnitudes_<robot>.json``, computed (and cached) from the DDPG models'
-    unperturbed rollouts when missing, when ``recompute``, or when the cached file came from other models."""
+    unperturbed rollouts when missing, when ``recompute``, or when the cached file came from other models (with
+    ``ddpg`` given: other parameters, by their digest; without: another ``source``) or other rollouts."""
     path = magnitudes_path(out_dir, robot)
+    digest = None if ddpg is None else params_digest(ddpg.params)
     if path.is_file() and not recompute:
         cached = json.loads(path.read_text())
-        same_source = not source or not cached.get("source") or cached.get("source") == source
-        same_protocol = (cached.get("episodes", episodes) >= episodes
+        if digest is not None:
+            same_source = cached.get("params_sha256") == digest
+        else:
+            same_source = not source or not cached.get("source") or cached.get("source") == source
+        same_protocol = (cached.get("episodes", episodes) == episodes
                          and cached.get("episode_length", episode_length) == episode_length
                          and cached.get("seed", seed) == seed)
         if (cached.get("robot") == robot and same_source and same_protocol
@@ -721,12 +757,14 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
         warnings.warn(f"{robot}: magnitudes M_i = 0 at indices {np.flatnonzero(m['magnitudes'] == 0).tolist()} "
                       f"(mean |S_i| is 0 there): noise on them does nothing", UserWarning, stacklevel=2)
     doc = {"robot": robot, "magnitudes": m["magnitudes"].tolist(), "mean_abs": m["mean_abs"].tolist(),
-           "source": source, "agent": ddpg.name, "seeds": list(ddpg.seed_ids), "episodes": int(episodes),
+           "source": source, "agent": ddpg.name, "seeds": list(ddpg.seed_ids), "params_sha256": digest,
+           "episodes": int(episodes),
            "episode_length": int(episode_length), "seed": int(seed),
            "unperturbed_return_mean": m["return_mean"], "unperturbed_returns": m["returns"].tolist(),
            "rule": "E19: M_i = mean |S_i| over unperturbed DDPG rollouts, rounded down to the first significant digit"}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=2) + "\n")
+    from jsnn.checkpoint import atomic_write_text
+
+    atomic_write_text(path, json.dumps(doc, indent=2) + "\n")
     log(f"magnitudes M for {robot} computed from {ddpg.name} ({len(ddpg.seed_ids)} seeds x {episodes} episodes)"
         f" -> {path}")
     return m["magnitudes"]
@@ -815,6 +853,28 @@ def read_csv(path) -> list[dict[str, str]]:
 
 
 # ---------------------------------------------------------------------------------------------- figures
+def curve_points(exp: Experiment, summary: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per agent, the points of the curves over c (c, mean, std, relative, relative_std; sorted by c) and the
+    unperturbed reference (mean, std). 2-D grids: the curve at the largest p. A physics sweep includes the
+    reference as its point at factor 1, unless every condition also carries fixed noise or other fixed factors
+    (combined runs: there the reference is not a point of the sweep)."""
+    curves = {}
+    for a in dict.fromkeys(r["agent"] for r in summary):
+        rows = [r for r in summary if r["agent"] == a]
+        ref = next(r for r in rows if r["unperturbed"])
+        pts = [r for r in rows if not r["unperturbed"]]
+        if exp.is_2d:
+            pts = [r for r in pts if r["p"] == max(exp.p)]
+        if not exp.is_noise and not exp.physics and not exp.noise_kind:
+            pts = pts + [ref]
+        pts = sorted(pts, key=lambda r: r["c"])
+        curves[a] = {k: np.array([r[src] for r in pts]) for k, src in
+                     (("c", "c"), ("mean", "return_mean"), ("std", "return_std"),
+                      ("relative", "relative_mean"), ("relative_std", "relative_std"))}
+        curves[a]["reference"] = (ref["return_mean"], ref["return_std"])
+    return curves
+
+
 def figures(exp: Experiment, summary: Sequence[Mapping[str, Any]], out_dir) -> list[pathlib.Path]:
     """Curves over c (absolute and relative, shaded std over seeds) and, for impulse, p x c heatmaps."""
     from jsnn import plotting
@@ -838,20 +898,7 @@ def figures(exp: Experiment, summary: Sequence[Mapping[str, Any]], out_dir) -> l
         paths.append(out_dir / f"{exp.id}_heatmap.png")
         fig.savefig(paths[-1], dpi=120)
         plotting.plt.close(fig)
-    curves = {}
-    for a in agents:
-        rows = [r for r in summary if r["agent"] == a]
-        ref = next(r for r in rows if r["unperturbed"])
-        pts = [r for r in rows if not r["unperturbed"]]
-        if exp.is_2d:  # curves over c at the largest p
-            pts = [r for r in pts if r["p"] == max(exp.p)]
-        if not exp.is_noise:  # the reference (factor 1) lies on the physics curve
-            pts = pts + [ref]
-        pts = sorted(pts, key=lambda r: r["c"])
-        curves[a] = {k: np.array([r[src] for r in pts]) for k, src in
-                     (("c", "c"), ("mean", "return_mean"), ("std", "return_std"),
-                      ("relative", "relative_mean"), ("relative_std", "relative_std"))}
-        curves[a]["reference"] = (ref["return_mean"], ref["return_std"])
+    curves = curve_points(exp, summary)
     xlabel = {"awgn": "c (noise variance = c * M_i)", "impulse": f"c (impulse amplitude c * M_i), p = {max(exp.p) if exp.p else ''}"}.get(
         exp.kind, f"{exp.kind} factor c")
     fig = plotting.robustness_curves_figure(curves, xlabel=xlabel, title=title,

@@ -19,6 +19,7 @@ import json
 import math
 import os
 import pathlib
+import shutil
 import time
 from typing import Any, Callable
 
@@ -40,6 +41,9 @@ from jsnn.train import make_train, with_matmul_precision
 EXECUTION_FIELDS = ("eval_group", "neuron_kernel")
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 LOCK_FILE = ".train.lock"  # held (flock) by the one process training in a run directory; holds its pid
+# everything a training run writes besides config.json and its lock (removed when --force restarts a directory)
+RUN_OUTPUTS = ("checkpoints", BEST_DIR, "tensorboard", METRICS_FILE, FINAL_EVAL_FILE, BOUNDS_FILE,
+               "observed_bounds.npz", PROGRESS_FILE, "learning_curve.png", MERGE_FILE)
 
 
 class TrainingDiverged(RuntimeError):
@@ -99,11 +103,24 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
     out.mkdir(parents=True, exist_ok=True)
     lock = RunLock(out)
     try:
+        if force and not resume and cfg_file.is_file():
+            _clear_run_outputs(out)
         config_lib.save(config, cfg_file)
     except BaseException:
         lock.release()
         raise
     return lock
+
+
+def _clear_run_outputs(out: pathlib.Path) -> None:
+    """Remove what a training run writes (RUN_OUTPUTS), so a run restarted with --force cannot resume from, be
+    finalized with, or be loaded together with the run it replaced."""
+    for name in RUN_OUTPUTS:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
 
 
 class RunLock:
@@ -266,6 +283,11 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
     """train_run's body; the directory's RunLock (from prepare_run_dir) goes on `held`."""
     check_minutes("max_minutes", max_minutes)
     check_minutes("checkpoint_minutes", checkpoint_minutes)
+    if config.algo == "fsddpg" and resume and bounds is not None and (out / BOUNDS_FILE).is_file():
+        trained = load_bounds(out)
+        if not all(np.array_equal(np.asarray(a, np.float32), b) for a, b in zip(bounds, trained)):
+            raise RunDirError(f"{out} was trained with other encoder bounds (its {BOUNDS_FILE}); resume it without"
+                              f" --bounds, or train the new bounds in another --out")
     if config.algo == "fsddpg" and bounds is None:
         if (out / BOUNDS_FILE).is_file() and resume:
             bounds = load_bounds(out)
@@ -351,17 +373,17 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             pending = []
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
-            due = (not checkpoint_minutes or last_checkpoint is None
-                   or (time.time() - last_checkpoint) / 60.0 >= checkpoint_minutes)
-            if finished or time_up or due or stopping:
-                _save_checkpoint(ckpt, steps, host_view(state), best_actor, host, pending)
-                last_checkpoint = time.time()
             _write_best_models(out, best_actor, config.seeds)
             _write_progress(out, config, host)
             _write_metrics(out, host["rows"])
             _plot_learning_curve(out, host["rows"], config)
             if writer is not None:
                 _tensorboard_rows(writer, rows)
+            due = (not checkpoint_minutes or last_checkpoint is None
+                   or (time.time() - last_checkpoint) / 60.0 >= checkpoint_minutes)
+            if finished or time_up or due or stopping:  # last: a run killed before it redoes the group, same numbers
+                _save_checkpoint(ckpt, steps, host_view(state), best_actor, host, pending)
+                last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
             if bar is not None:
                 last = [r["eval_return_mean"] for r in rows if r["step"] == steps]
@@ -470,8 +492,9 @@ def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):
 
 def _record_if_best(host: dict[str, Any], seed: int, step: int, eval_return: float) -> bool:
     """The best-model rule: an evaluation that beats every earlier one of its seed (ties keep the earlier)
-    becomes the seed's best; recorded in host["best_return"] / host["best_step"]. True when it did."""
-    if eval_return <= host["best_return"][seed]:
+    becomes the seed's best (a NaN or infinite return never does); recorded in host["best_return"] /
+    host["best_step"]. True when it did."""
+    if not math.isfinite(eval_return) or eval_return <= host["best_return"][seed]:
         return False
     host["best_return"][seed], host["best_step"][seed] = eval_return, step
     return True
@@ -569,12 +592,12 @@ def _final_evaluation(config, evaluate, best_actor, host, out: pathlib.Path,
         "wall_seconds": host["wall_seconds"], "device": jax.devices()[0].device_kind,
         **(extra or {}),
     }
-    atomic_write_text(out / FINAL_EVAL_FILE, json.dumps(final, indent=2) + "\n")
     stats = {k: np.asarray(v) for k, v in summarise_bounds(res).items()}
     if config.algo == "ddpg":
         save_bounds(out / BOUNDS_FILE, **stats)
     else:
         save_bounds(out / "observed_bounds.npz", **stats)
+    atomic_write_text(out / FINAL_EVAL_FILE, json.dumps(final, indent=2) + "\n")  # last: it marks a run finished
     print(f"final evaluation ({config.algo}, {config.env}): {final['mean']:.1f} +- {final['std']:.1f} over "
           f"{returns.size} episodes of {config.seeds} best models")
     return final

@@ -27,10 +27,13 @@ def rollout():
         states.append(state)
     nan_actions = actions.at[0, 0].set(jnp.nan)
     nan_state = step(state, nan_actions)
+    data = state.pipeline_state  # env 0's simulation blown up (a NaN velocity), the others untouched
+    blown_up = step(state.replace(pipeline_state=data.replace(qvel=data.qvel.at[0, 0].set(jnp.nan))), actions)
     again = reset(jax.random.PRNGKey(0))
     other = reset(jax.random.PRNGKey(1))
     host = lambda s: jax.tree.map(np.asarray, s)
     return dict(env=env, benv=benv, states=[host(s) for s in states], nan_state=host(nan_state),
+                blown_up=host(blown_up),
                 again=host(again), other=host(other))
 
 
@@ -99,6 +102,15 @@ def test_nan_action_terminates_and_is_flagged(rollout):
     assert np.all(s.info["nonfinite_action"][1:] == 0)
     assert np.isfinite(s.reward).all() and np.isfinite(s.obs).all()
     assert np.isfinite(s.pipeline_state.qpos).all()
+
+
+def test_blown_up_simulation_terminates_with_finite_reward_and_obs(rollout):
+    s = rollout["blown_up"]
+    assert s.done[0] == 1 and s.info["nonfinite_state"][0] == 1 and s.info["episode_done"][0] == 1
+    assert np.all(s.info["nonfinite_state"][1:] == 0)
+    assert s.reward[0] == 0 and np.isfinite(s.reward).all()
+    assert np.all(s.info["final_obs"][0] == 0) and np.isfinite(s.info["final_obs"]).all()
+    assert np.isfinite(s.obs).all()  # env 0 auto-reset to a fresh start
 
 
 def test_wrong_action_shapes_raise(rollout):

@@ -163,6 +163,17 @@ def test_load_errors(tmp_path, ddpg_run, fsddpg_run):
     with pytest.raises(ModelLoadError, match="train first or pass a run directory"):
         load_models(no_best)
 
+    missing_seed = tmp_path / "missing_seed"  # best/ must hold exactly seed_0 ... seed_{seeds-1}
+    shutil.copytree(ddpg_run[0], missing_seed)
+    seeds = json.loads((missing_seed / "config.json").read_text())["seeds"]
+    shutil.copytree(missing_seed / "best" / "seed_0", missing_seed / "best" / f"seed_{seeds}")
+    with pytest.raises(ModelLoadError, match=rf"holds seeds \[0, .*{seeds}\], but config.json has seeds={seeds}"):
+        load_models(missing_seed)
+    shutil.rmtree(missing_seed / "best" / f"seed_{seeds}")
+    shutil.rmtree(missing_seed / "best" / "seed_0")
+    with pytest.raises(ModelLoadError, match="is not one run's"):
+        load_models(missing_seed)
+
     wrong = tmp_path / "wrong_arch"
     shutil.copytree(ddpg_run[0], wrong)
     config_lib.save(_config("ddpg", actor_hidden=[8, 8]), wrong / "config.json")
@@ -306,3 +317,19 @@ def test_evaluate_cli_fsddpg_spiking_in_both_simulators(fsddpg_run, tmp_path):
     assert mjx.shape == gym.shape == (2, 2) and np.all(mjx >= 1) and np.all(gym >= 1)
     assert np.abs(mjx - gym).max() <= 1.0
     assert not (fsddpg_run[0] / "evaluation.json").exists()  # --out respected
+
+
+def test_save_pytree_recovers_from_a_save_killed_between_its_renames(tmp_path):
+    """save_pytree renames the old version aside before moving the new one in; killed in between, only
+    <path>.old exists: restore and the next save take it back instead of losing it."""
+    from jsnn.checkpoint import restore_pytree
+
+    path = tmp_path / "seed_0"
+    tree = {"w": np.arange(6, dtype=np.float32).reshape(2, 3)}
+    save_pytree(path, tree)
+    path.rename(path.with_name("seed_0.old"))  # the state such a kill leaves
+    np.testing.assert_array_equal(restore_pytree(path, tree)["w"], tree["w"])
+    path.rename(path.with_name("seed_0.old"))
+    save_pytree(tmp_path / "seed_0", {"w": tree["w"] + 1})
+    assert not path.with_name("seed_0.old").exists()
+    np.testing.assert_array_equal(restore_pytree(path, tree)["w"], tree["w"] + 1)

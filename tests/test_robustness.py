@@ -221,6 +221,14 @@ def test_conditions_and_noop_warning():
         rb.build_conditions(rb.EXPERIMENTS["hop-mass"], env)  # torso mass is no no-op
     with pytest.raises(rb.ExperimentError, match="out of range"):
         rb.build_conditions(rb.parse_custom("robot=hopper kind=awgn indices=11 c=1"), env)
+    # torso mass: the inertia scales with it unless torso_inertia=false (the mass alone: E22 read literally)
+    denser = rb.build_conditions(rb.parse_custom("robot=hopper kind=torso_mass c=2"), env)[1].variant
+    literal_exp = rb.parse_custom("robot=hopper kind=torso_mass c=2 torso_inertia=false")
+    literal = rb.build_conditions(literal_exp, env)[1].variant
+    assert denser.scale_torso_inertia and not literal.scale_torso_inertia and literal.torso_mass == 2.0
+    assert "torso inertia unscaled" in literal_exp.fixed_description()
+    with pytest.raises(rb.ExperimentError, match="torso_inertia must be true or false"):
+        rb.parse_custom("robot=hopper kind=torso_mass c=2 torso_inertia=maybe")
 
 
 def test_chunking():
@@ -242,7 +250,7 @@ def test_load_agents_from_model_dirs(cli, agents, tmp_path):
         (d / "best").mkdir(parents=True)
         cfg = TrainConfig(env=ROBOT, algo=a.name, actor_hidden=(16, 16), critic_hidden=(16, 16),
                           critic_state_hidden=16, t_sim=4, total_steps=1000, eval_every=1000, learning_starts=0,
-                          batch_size=10)
+                          batch_size=10, seeds=2)
         config_lib.save(cfg, d / "config.json")
         np.savez(d / "bounds.npz", s_min=-np.ones(4, np.float32), s_max=np.ones(4, np.float32))
         for s in range(2):
@@ -254,3 +262,49 @@ def test_load_agents_from_model_dirs(cli, agents, tmp_path):
         assert a.seed_ids == (0, 1) and a.agent.spiking == b.agent.spiking
         for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def _summary_rows(agent: str, cs, unperturbed_mean=100.0):
+    ref = {"agent": agent, "unperturbed": True, "c": 1.0, "p": 0.0, "return_mean": unperturbed_mean,
+           "return_std": 1.0, "relative_mean": 1.0, "relative_std": 0.0}
+    return [ref] + [{**ref, "unperturbed": False, "c": c, "return_mean": 10.0 * c, "relative_mean": c / 10}
+                    for c in cs]
+
+
+def test_physics_curves_include_the_reference_only_where_it_is_a_point_of_the_sweep():
+    summary = _summary_rows("ddpg", [0.5, 2.0]) + _summary_rows("fsddpg", [0.5, 2.0], 50.0)
+    plain = rb.curve_points(rb.parse_custom("robot=hopper kind=torso_mass c=0.5,2"), summary)
+    assert plain["ddpg"]["c"].tolist() == [0.5, 1.0, 2.0] and plain["ddpg"]["mean"].tolist() == [5.0, 100.0, 20.0]
+    assert plain["fsddpg"]["reference"] == (50.0, 1.0)
+    # under fixed noise (or other fixed factors) the unperturbed reference is not the sweep's point at factor 1
+    for fixed in ("noise_kind=awgn noise_indices=7 noise_c=0.1", "physics=friction:0.5"):
+        combined = rb.curve_points(rb.parse_custom(f"robot=hopper kind=torso_mass c=0.5,2 {fixed}"), summary)
+        assert combined["ddpg"]["c"].tolist() == [0.5, 2.0], fixed
+    noise = rb.curve_points(rb.parse_custom("robot=hopper kind=awgn indices=0 c=0.5,2"), summary)
+    assert noise["ddpg"]["c"].tolist() == [0.5, 2.0]
+
+
+def test_magnitudes_cache_is_reused_only_for_the_same_models_and_rollouts(tmp_path, monkeypatch):
+    calls = []
+
+    def fake_compute(env, agent, params, *, episodes, episode_length, seed):
+        calls.append(episodes)
+        m = np.full(env.observation_size, 0.5 + float(np.asarray(params["w"]).sum()))
+        return {"magnitudes": m, "mean_abs": m, "returns": np.zeros((1, episodes)), "return_mean": 0.0}
+
+    monkeypatch.setattr(rb, "compute_magnitudes", fake_compute)
+    env = envs.make("hopper")
+    ddpg = rb.EvalAgent("ddpg", None, {"w": np.zeros((2, 3), np.float32)}, (0, 1))
+    load = lambda agent, **kw: rb.load_or_compute_magnitudes(tmp_path, "hopper", env, agent, source="models/x",
+                                                             log=lambda *_: None, **{"episodes": 15, **kw})
+    first = load(ddpg)
+    np.testing.assert_array_equal(load(ddpg), first)
+    assert calls == [15]  # the second call read the cache
+    retrained = rb.EvalAgent("ddpg", None, {"w": np.full((2, 3), 0.1, np.float32)}, (0, 1))  # same path, new models
+    assert not np.array_equal(load(retrained), first) and calls == [15, 15]
+    load(retrained, episodes=5)  # fewer (or more) rollouts than the cache's: recomputed
+    assert calls == [15, 15, 5]
+    assert json.loads(rb.magnitudes_path(tmp_path, "hopper").read_text())["params_sha256"] == \
+        rb.params_digest(retrained.params)
+    np.testing.assert_array_equal(load(None, episodes=5), load(retrained, episodes=5))  # no DDPG: the cache
+    assert calls == [15, 15, 5]

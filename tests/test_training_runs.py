@@ -72,11 +72,29 @@ SMOKE = [("fsddpg", "hopper"),
 
 
 @pytest.mark.parametrize("algo, env_name", SMOKE)
-def test_smoke_run_leaves_every_file(tmp_path, algo, env_name):
+def test_smoke_run_leaves_every_file(tmp_path, algo, env_name, monkeypatch):
+    import jsnn.run as run_module
+
     cfg = config_lib.load(algo, env_name, overrides=[f"{k}={v}" for k, v in TINY.items()])
     bounds = _bounds(env_name) if algo == "fsddpg" else None
-    result = train_run(cfg, tmp_path / "run", bounds=bounds, progress=False)
+    out, order = tmp_path / "run", []  # the order of the writes a kill could come between (spied on below)
+    save_checkpoint, save_bounds = run_module._save_checkpoint, run_module.save_bounds
+
+    def checkpoint_spy(ckpt, steps, *args):  # a group's checkpoint comes after its metrics and best models
+        rows = list(csv.DictReader((out / "metrics.csv").open()))
+        order.append(("checkpoint", steps, max(int(r["step"]) for r in rows), (out / "best" / "seed_1").is_dir()))
+        return save_checkpoint(ckpt, steps, *args)
+
+    def bounds_spy(path, **arrays):  # final_eval.json (it marks a run finished) is written after the bounds
+        order.append((path.name, (out / "final_eval.json").exists()))
+        return save_bounds(path, **arrays)
+
+    monkeypatch.setattr(run_module, "_save_checkpoint", checkpoint_spy)
+    monkeypatch.setattr(run_module, "save_bounds", bounds_spy)
+    result = train_run(cfg, out, bounds=bounds, progress=False)
     assert result.finished and result.steps == cfg.total_steps
+    final_bounds = "bounds.npz" if algo == "ddpg" else "observed_bounds.npz"
+    assert order[-2:] == [("checkpoint", cfg.total_steps, cfg.total_steps, True), (final_bounds, False)], order
     _check_run_files(tmp_path / "run", cfg)
     if algo == "fsddpg":
         s_min, s_max = load_bounds(tmp_path / "run")
@@ -210,6 +228,45 @@ def test_run_lock_admits_one_holder_and_notices_a_replaced_directory(tmp_path):
         with pytest.raises(RunDirError, match="removed or replaced"):
             lock.check()
         RunLock(tmp_path).release()  # the new directory's lock is free
+
+
+def test_force_restart_clears_the_replaced_runs_outputs_and_resume_keeps_them(tmp_path):
+    """--force (without --resume) over a run removes what that run wrote (RUN_OUTPUTS), so the new run can
+    neither resume from its checkpoint nor be finalized, exported or loaded together with its best models."""
+    from jsnn.run import RUN_OUTPUTS
+
+    cfg = _pendulum_config()
+    prepare_run_dir(tmp_path, cfg, resume=False, force=False).release()
+    for name in RUN_OUTPUTS:  # stand-ins for an earlier run's files and directories
+        (tmp_path / name).mkdir() if "." not in name else (tmp_path / name).write_text("old")
+    (tmp_path / "notes.txt").write_text("mine")  # not a run output: kept
+    prepare_run_dir(tmp_path, cfg.replace(tau=0.5), resume=True, force=True).release()  # extend/alter: kept
+    assert all((tmp_path / name).exists() for name in RUN_OUTPUTS)
+    prepare_run_dir(tmp_path, cfg.replace(tau=0.5), resume=False, force=True).release()
+    assert not [name for name in RUN_OUTPUTS if (tmp_path / name).exists()]
+    assert (tmp_path / "notes.txt").read_text() == "mine"
+    assert config_lib.from_dict(json.loads((tmp_path / "config.json").read_text())) == cfg.replace(tau=0.5)
+
+
+def test_resume_refuses_other_encoder_bounds(tmp_path):
+    from jsnn.run import save_bounds
+
+    cfg = _pendulum_config(algo="fsddpg", t_sim=6)
+    lo, hi = _bounds("inverted_pendulum")
+    save_bounds(tmp_path / "bounds.npz", s_min=lo, s_max=hi)
+    with pytest.raises(RunDirError, match="trained with other encoder bounds"):
+        train_run(cfg, tmp_path, bounds=(lo, hi * 2), resume=True, progress=False, tensorboard=False)
+
+
+def test_best_model_rule_ignores_non_finite_returns():
+    from jsnn.run import _record_if_best
+
+    host = {"best_return": [-np.inf], "best_step": [0]}
+    assert not _record_if_best(host, 0, 1000, float("nan")) and host["best_step"] == [0]
+    assert not _record_if_best(host, 0, 2000, float("inf"))
+    assert _record_if_best(host, 0, 3000, -5.0) and host == {"best_return": [-5.0], "best_step": [3000]}
+    assert not _record_if_best(host, 0, 4000, float("nan")) and not _record_if_best(host, 0, 5000, -5.0)
+    assert _record_if_best(host, 0, 6000, 1.0) and host["best_step"] == [6000]
 
 
 def test_train_cli_pauses_on_sigterm():
