@@ -244,23 +244,23 @@ class MjxEnv(Env):
         x_after = self._x(data)
         x_velocity = (x_after - x_before) / self._dt
 
+        # a blown-up simulation (NaN/inf state) ends its episode with reward terms 0 and a zero observation, so
+        # nothing poisons returns, replay or the best-model rule (CPU MuJoCo resets such a state with a warning);
+        # info["nonfinite_state"] flags the step
+        nonfinite_state = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        live = lambda x: jnp.where(nonfinite_state, 0.0, jnp.asarray(x, jnp.float32))
         cost_action = ctrl if self.ctrl_cost_on_clipped else action
-        reward_forward = jnp.asarray(s.forward_reward_weight * x_velocity, jnp.float32)
-        reward_ctrl = jnp.asarray(-s.ctrl_cost_weight * jnp.sum(jnp.square(cost_action)), jnp.float32)
-        reward_healthy = jnp.asarray(s.healthy_reward, jnp.float32)
+        reward_forward = live(s.forward_reward_weight * x_velocity)
+        reward_ctrl = live(-s.ctrl_cost_weight * jnp.sum(jnp.square(cost_action)))
+        reward_healthy = live(s.healthy_reward)
         reward = reward_forward + reward_healthy + reward_ctrl
 
-        obs = s.obs_fn(data).astype(jnp.float32)
-        nonfinite_state = ~(jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)))
+        obs = live(s.obs_fn(data))
         if s.healthy_fn is None:
             terminated = jnp.zeros((), bool)
         else:
             terminated = ~s.healthy_fn(data)
         terminated = terminated | nonfinite_action | nonfinite_state
-        # a blown-up simulation (NaN/inf state) ends its episode with reward 0 and a zero observation, so neither
-        # poisons returns, replay or the best-model rule (CPU MuJoCo resets such a state with a warning)
-        reward = jnp.where(nonfinite_state, 0.0, reward)
-        obs = jnp.where(nonfinite_state, 0.0, obs)
 
         metrics = dict(state.metrics)
         metrics.update(reward_forward=reward_forward, reward_ctrl=reward_ctrl,

@@ -11,8 +11,9 @@ the device with ``mjx.put_model``; the variants are then stacked leaf by leaf in
 a leading axis, so ``jax.vmap(env.step, in_axes=(0, 0, 0))(states, actions, batched_model)`` (or
 :class:`envs.wrappers.BatchedEnv` with ``model=``) steps the whole grid as one batch.
 
-Torso mass: ``scale_torso_inertia=True`` (default) scales the torso's inertia with its mass (a uniformly
-denser torso, the physically consistent reading of "c times heavier"); False scales body_mass only.
+Torso mass: E22 as written, ``body_mass`` of the torso times c with its inertia unchanged (the default; as a
+``model.body_mass[torso] *= c`` in Gym would do); ``scale_torso_inertia=True`` scales the torso's inertia with
+it (a uniformly denser torso, as MuJoCo's own ``settotalmass`` would; the default until session 32).
 
 No-ops: Hopper's shipped joints have ZERO stiffness, so ``stiffness`` does nothing there (SPEC section 6
 says to report it, not hide it); :func:`variant_noop_fields` / :func:`warn_if_noop` say so for any factor
@@ -49,7 +50,7 @@ class PhysicsVariant:
       gravity: factor on ``opt.gravity``.
       actuator_gain: factor on each actuator's strength (``actuator_gainprm`` and ``actuator_biasprm``),
         a float for all actuators or a tuple with one factor per actuator (0 = failed motor).
-      scale_torso_inertia: scale ``body_inertia`` of the torso together with its mass.
+      scale_torso_inertia: scale ``body_inertia`` of the torso together with its mass (default: mass only).
     """
 
     torso_mass: float = 1.0
@@ -58,7 +59,7 @@ class PhysicsVariant:
     damping: float = 1.0
     gravity: float = 1.0
     actuator_gain: Factor = 1.0
-    scale_torso_inertia: bool = True
+    scale_torso_inertia: bool = False
 
     def is_identity(self) -> bool:
         gains = np.asarray(self.actuator_gain, np.float64)

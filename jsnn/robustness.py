@@ -96,8 +96,8 @@ class Experiment:
       noise_kind, noise_indices, noise_c, noise_p: fixed sensor noise applied to every grid condition of a
         physics sweep (combined runs); noise_kind "" = none.
       actuators: for kind "actuator_gain": the actuators the factor applies to (empty = all).
-      torso_inertia: a torso-mass factor scales the torso's inertia too (default: a uniformly denser torso,
-        envs.PhysicsVariant.scale_torso_inertia); False changes the mass alone (E22 read literally).
+      torso_inertia: a torso-mass factor also scales the torso's inertia (a uniformly denser torso,
+        envs.PhysicsVariant.scale_torso_inertia); the default, False, changes the mass alone (E22 as written).
       description: free text for tables and figures.
     The unperturbed reference condition (no noise, every factor 1) is always evaluated too.
     """
@@ -116,7 +116,7 @@ class Experiment:
     noise_c: float = 0.0
     noise_p: float = 0.0
     actuators: tuple[int, ...] = ()
-    torso_inertia: bool = True
+    torso_inertia: bool = False
     description: str = ""
 
     def __post_init__(self):
@@ -144,8 +144,8 @@ class Experiment:
         if self.noise_kind:
             parts.append(f"{self.noise_kind}{list(self.noise_indices)} c={self.noise_c:g}"
                          + (f" p={self.noise_p:g}" if self.noise_kind == "impulse" else ""))
-        if not self.torso_inertia:
-            parts.append("torso inertia unscaled")
+        if self.torso_inertia:
+            parts.append("torso inertia scaled with its mass")
         return ", ".join(parts)
 
     def with_overrides(self, **changes) -> "Experiment":
@@ -327,7 +327,7 @@ def _bool(name: str, value: Any) -> bool:
 def parse_custom(text: str, number: int = 0) -> Experiment:
     """``"robot=hopper kind=awgn indices=0,1 c=0.1,1 [p=..] [id=..] [episodes=..] [episode_length=..]
     [physics=torso_mass:2,friction:0.5] [noise_kind=awgn noise_indices=7 noise_c=0.1 noise_p=0]
-    [torso_inertia=false]"``."""
+    [torso_inertia=true]"``."""
     d: dict[str, Any] = {}
     for token in text.split():
         if "=" not in token:
@@ -367,7 +367,7 @@ class Condition:
     unperturbed: bool
 
 
-def _variant(env, factors: Mapping[str, float], actuators: Sequence[int] = (), torso_inertia: bool = True):
+def _variant(env, factors: Mapping[str, float], actuators: Sequence[int] = (), torso_inertia: bool = False):
     import envs
 
     kw = dict(factors, scale_torso_inertia=torso_inertia)

@@ -110,17 +110,20 @@ def cheetah():
 
 def test_batched_model_fields_per_variant(cheetah):
     env = cheetah
-    variants = [envs.PhysicsVariant(), envs.PhysicsVariant(torso_mass=2.0),
+    variants = [envs.PhysicsVariant(), envs.PhysicsVariant(torso_mass=2.0, scale_torso_inertia=True),
                 envs.PhysicsVariant(stiffness=0.5, damping=2.0),
                 envs.PhysicsVariant(friction=0.3, gravity=0.5),
-                envs.PhysicsVariant(actuator_gain=(1, 0, 1, 1, 0.5, 1))]
+                envs.PhysicsVariant(actuator_gain=(1, 0, 1, 1, 0.5, 1)),
+                envs.PhysicsVariant(torso_mass=2.0)]  # E22 as written: the mass alone
     bm = envs.make_batched_model(env, variants)
     base = env.mj_model
     t = env.torso_id
-    assert envs.num_variants(bm) == 5 and bm.body_mass.shape == (5, base.nbody)
+    assert envs.num_variants(bm) == 6 and bm.body_mass.shape == (6, base.nbody)
     mass = np.asarray(bm.body_mass)
     np.testing.assert_allclose(mass[1, t], 2 * base.body_mass[t], rtol=1e-6)
     np.testing.assert_allclose(np.asarray(bm.body_inertia)[1, t], 2 * base.body_inertia[t], rtol=1e-6)
+    np.testing.assert_allclose(mass[5], mass[1], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(bm.body_inertia)[5], base.body_inertia, rtol=1e-6)
     np.testing.assert_allclose(np.delete(mass[1], t), np.delete(base.body_mass, t), rtol=1e-6)
     np.testing.assert_allclose(np.asarray(bm.jnt_stiffness)[2], 0.5 * base.jnt_stiffness, rtol=1e-6)
     np.testing.assert_allclose(np.asarray(bm.dof_damping)[2], 2 * base.dof_damping, rtol=1e-6)

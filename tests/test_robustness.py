@@ -221,12 +221,12 @@ def test_conditions_and_noop_warning():
         rb.build_conditions(rb.EXPERIMENTS["hop-mass"], env)  # torso mass is no no-op
     with pytest.raises(rb.ExperimentError, match="out of range"):
         rb.build_conditions(rb.parse_custom("robot=hopper kind=awgn indices=11 c=1"), env)
-    # torso mass: the inertia scales with it unless torso_inertia=false (the mass alone: E22 read literally)
-    denser = rb.build_conditions(rb.parse_custom("robot=hopper kind=torso_mass c=2"), env)[1].variant
-    literal_exp = rb.parse_custom("robot=hopper kind=torso_mass c=2 torso_inertia=false")
-    literal = rb.build_conditions(literal_exp, env)[1].variant
+    # torso mass: the mass alone (E22 as written) unless torso_inertia=true (its inertia scaled with it)
+    literal = rb.build_conditions(rb.parse_custom("robot=hopper kind=torso_mass c=2"), env)[1].variant
+    denser_exp = rb.parse_custom("robot=hopper kind=torso_mass c=2 torso_inertia=true")
+    denser = rb.build_conditions(denser_exp, env)[1].variant
     assert denser.scale_torso_inertia and not literal.scale_torso_inertia and literal.torso_mass == 2.0
-    assert "torso inertia unscaled" in literal_exp.fixed_description()
+    assert "torso inertia scaled" in denser_exp.fixed_description() and not rb.EXPERIMENTS["hop-mass"].torso_inertia
     with pytest.raises(rb.ExperimentError, match="torso_inertia must be true or false"):
         rb.parse_custom("robot=hopper kind=torso_mass c=2 torso_inertia=maybe")
 
