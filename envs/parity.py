@@ -11,18 +11,22 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def gymnasium_rollout(env, qpos0, qvel0, actions) -> Dict[str, np.ndarray]:
+def gymnasium_rollout(env, qpos0, qvel0, actions, mj_model=None) -> Dict[str, np.ndarray]:
     """Run Gymnasium's ``env.spec.gym_id`` (float64 CPU MuJoCo) from (qpos0, qvel0) with ``actions``
     [T, act]. Steps continue past a termination (the unwrapped env allows it) so long comparisons stay
     aligned. Returns per-step arrays: qpos/qvel BEFORE each step, obs/reward/terminated after it, and
-    x_velocity from Gymnasium's info."""
+    x_velocity from Gymnasium's info. ``mj_model`` (e.g. :func:`reference_mj_model`) replaces the model
+    Gymnasium loaded, so perturbed physics can be checked in Gymnasium's own step and reward code."""
     import gymnasium as gym
+    import mujoco
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         genv = gym.make(env.spec.gym_id)
         genv.reset(seed=0)
         u = genv.unwrapped
+        if mj_model is not None:
+            u.model, u.data = mj_model, mujoco.MjData(mj_model)
         u.set_state(np.asarray(qpos0, np.float64), np.asarray(qvel0, np.float64))
         out = {k: [] for k in ("qpos", "qvel", "obs", "reward", "terminated", "x_velocity")}
         for a in np.asarray(actions, np.float64):
@@ -35,6 +39,38 @@ def gymnasium_rollout(env, qpos0, qvel0, actions) -> Dict[str, np.ndarray]:
             out["x_velocity"].append(info.get("x_velocity", np.nan))
         genv.close()
     return {k: np.asarray(v) for k, v in out.items()}
+
+
+def reference_mj_model(env, variant, solver_iterations=None, ls_iterations=None):
+    """``variant`` applied to the robot's model (mj_setConst'ed) with the given solver caps; None: MuJoCo's own
+    (the model file's, 100 / 50, as Gymnasium runs it), not the caps of ``env``."""
+    from envs.core import load_mj_model
+    from envs.perturb import perturbed_mj_model
+
+    m = perturbed_mj_model(env, variant)
+    full = load_mj_model(env.spec)
+    m.opt.iterations = solver_iterations or full.opt.iterations
+    m.opt.ls_iterations = ls_iterations or full.opt.ls_iterations
+    return m
+
+
+def one_step_errors(env, reference, capped, qpos0, qvel0, actions) -> np.ndarray:
+    """CPU MuJoCo, float64: roll ``reference`` (an MjModel) out from (qpos0, qvel0) with ``actions`` [T, act], and
+    from each of its states take one control step in ``capped`` (the same model with other solver caps). Returns
+    the max relative error of (qpos[1:], qvel) per step [T]: 0 where the capped solver converged as well."""
+    import mujoco
+
+    ref, cap = mujoco.MjData(reference), mujoco.MjData(capped)
+    ref.qpos[:], ref.qvel[:] = qpos0, qvel0
+    errors = []
+    for a in np.clip(np.asarray(actions, np.float64), -1.0, 1.0):
+        cap.qpos[:], cap.qvel[:], cap.ctrl[:] = ref.qpos, ref.qvel, a
+        ref.ctrl[:] = a
+        mujoco.mj_step(reference, ref, nstep=env.frame_skip)
+        mujoco.mj_step(capped, cap, nstep=env.frame_skip)
+        want = np.concatenate([ref.qpos[1:], ref.qvel])
+        errors.append(np.max(np.abs(np.concatenate([cap.qpos[1:], cap.qvel]) - want) / (1.0 + np.abs(want))))
+    return np.asarray(errors)
 
 
 def make_rollout_fn(env):

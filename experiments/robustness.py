@@ -62,6 +62,12 @@ def parse_args(argv=None):
     p.add_argument("--recompute-magnitudes", action="store_true", help="ignore a cached magnitudes file")
     p.add_argument("--magnitude-episodes", type=int, default=15,
                    help="unperturbed episodes per DDPG model for the E19 magnitudes (default 15)")
+    p.add_argument("--solver-iterations", type=int, default=None, metavar="N",
+                   help="MuJoCo solver iterations of the grids' environments (default jsnn.robustness."
+                        "EVAL_SOLVER_ITERATIONS, 8; training's 4 did not converge under perturbed physics; 0: the"
+                        " model file's 100)")
+    p.add_argument("--ls-iterations", type=int, default=None, metavar="N",
+                   help="line-search iterations (default jsnn.robustness.EVAL_LS_ITERATIONS, 8; 0: the file's 50)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--time-twice", action="store_true",
                    help="run each grid twice and report the second (compiled) timing, for benchmarks")
@@ -99,15 +105,14 @@ def build_registry(args):
     return registry, [registry[x].with_overrides(**overrides) for x in dict.fromkeys(selected)]
 
 
-def get_env(robot, config=None):
+def get_env(robot, solver_iterations: int, ls_iterations: int):
+    """The grids' environment: the solver caps of the evaluation (--solver-iterations, --ls-iterations; 0 = the
+    model file's), not the training's: perturbed physics needs more solver iterations (jsnn.robustness)."""
     import envs
 
-    key = (robot, None if config is None else (config.solver_iterations, config.ls_iterations))
+    key = (robot, solver_iterations, ls_iterations)
     if key not in _ENVS:
-        if config is None:
-            _ENVS[key] = envs.make(robot)
-        else:
-            _ENVS[key] = envs.make(robot, **config.env_options())
+        _ENVS[key] = envs.make(robot, solver_iterations=solver_iterations or None, ls_iterations=ls_iterations or None)
     return _ENVS[key]
 
 
@@ -144,6 +149,11 @@ def main(argv=None, agents=None):
     from jsnn.checkpoint import atomic_write_text
 
     args = parse_args(argv)
+    for name, default in (("solver_iterations", rb.EVAL_SOLVER_ITERATIONS), ("ls_iterations", rb.EVAL_LS_ITERATIONS)):
+        if getattr(args, name) is None:
+            setattr(args, name, default)
+        elif getattr(args, name) < 0:
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 0 (0: the model file's), got {getattr(args, name)}")
     registry, selected = build_registry(args)
     if args.list:
         for e in registry.values():
@@ -167,10 +177,10 @@ def main(argv=None, agents=None):
         if agents is not None:
             if robot not in agents:
                 raise SystemExit(f"no agents given for {robot}")
-            robot_agents, config, source = list(agents[robot]), None, "in-process"
+            robot_agents, source = list(agents[robot]), "in-process"
         else:
-            robot_agents, config, source = load_agents(robot, args.models)
-        env = get_env(robot, config)
+            robot_agents, _, source = load_agents(robot, args.models)
+        env = get_env(robot, args.solver_iterations, args.ls_iterations)
         if args.magnitudes:
             doc = json.loads(pathlib.Path(args.magnitudes).read_text())
             mags = np.asarray(doc["magnitudes"] if isinstance(doc, dict) else doc, np.float64)
@@ -181,7 +191,7 @@ def main(argv=None, agents=None):
                                                  episode_length=args.episode_length
                                                  or max(x.episode_length for x in exps), seed=args.seed,
                                                  source=source, recompute=args.recompute_magnitudes)
-        print(f"{robot}: M = {np.asarray(mags).tolist()}")
+        print(f"{robot}: M = {np.asarray(mags).tolist()}; solver caps {env.solver_iterations} / {env.ls_iterations}")
         for e in exps:
             with warnings.catch_warnings():
                 warnings.simplefilter("always")
@@ -191,6 +201,7 @@ def main(argv=None, agents=None):
             g = res.grid
             batched_steps = g.batched_env_steps
             timing[e.id] = {"seconds": g.seconds, "timed_after_compile": bool(args.time_twice),
+                            "solver_iterations": env.solver_iterations, "ls_iterations": env.ls_iterations,
                             "conditions": len(res.conditions), "models": sum(a.num_seeds for a in robot_agents),
                             "episodes": e.episodes, "episode_length": e.episode_length, "batch": g.batch,
                             "chunks": g.num_chunks, "live_env_steps": res.env_steps,

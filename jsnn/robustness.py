@@ -70,6 +70,13 @@ IMPULSE_P = (0.1, 0.2, 0.3, 0.4, 0.5)
 PHYSICS_C = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.2, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 1.05, 1.1, 1.25,
              1.5, 2.0, 3.0, 5.0, 7.0, 10.0)  # log grid over [1e-4, 10] plus points around 1
 
+# MuJoCo solver caps of the grids' environments (experiments/robustness.py). Training's 4 iterations reproduce CPU
+# MuJoCo's own 100 / 50 exactly on the unperturbed robots, but under E22's factors its solver often stopped short:
+# one-step errors up to 1e0 at HalfCheetah stiffness 0.95 or torso mass 10 and 1e-3 on Hopper, none at 8 (BENCHMARKS.md,
+# session 32; tests/test_envs_noise_perturb.py).
+EVAL_SOLVER_ITERATIONS = 8
+EVAL_LS_ITERATIONS = 8
+
 KEY_TAG_EPISODES = 0x5E5  # stream of the grid episodes' keys
 
 

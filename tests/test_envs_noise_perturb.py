@@ -173,3 +173,31 @@ def test_invalid_factors(hopper):
         envs.perturbed_mj_model(hopper, envs.PhysicsVariant(torso_mass=0.0))
     with pytest.raises(ValueError, match="friction"):
         envs.perturbed_mj_model(hopper, envs.PhysicsVariant(friction=-1.0))
+
+
+def test_grid_solver_caps_converge_under_e22_where_trainings_do_not(cheetah, hopper):
+    """CPU MuJoCo (float64, no MJX): one control step from each state of a rollout at MuJoCo's own solver
+    iterations (100 / 50), taken again at fewer. Under perturbed physics training's cap of 4 stops short (errors
+    up to 1e0 found at these points), the grids' cap (jsnn.robustness.EVAL_SOLVER_ITERATIONS, 8) does not; on the
+    unperturbed robots both are exact."""
+    from envs.parity import one_step_errors, reference_mj_model
+    from jsnn.robustness import EVAL_LS_ITERATIONS, EVAL_SOLVER_ITERATIONS
+
+    cases = [(cheetah, envs.PhysicsVariant(stiffness=0.95), 3), (cheetah, envs.PhysicsVariant(torso_mass=10.0), 0),
+             (hopper, envs.PhysicsVariant(torso_mass=1.25), 1)]  # (env, variant, seed of a start that stops short)
+    for env, variant, seed in cases:
+        rng = np.random.default_rng(seed)
+        actions = rng.uniform(-1.2, 1.2, (300, env.action_size))
+        qpos0, qvel0 = map(np.asarray, env.sample_initial_state(jax.random.PRNGKey(seed)))
+        full = reference_mj_model(env, variant)
+        for v, must_converge in ((variant, False), (envs.PhysicsVariant(), True)):
+            ref = reference_mj_model(env, v)
+            training = one_step_errors(env, ref, reference_mj_model(env, v, 4, 8), qpos0, qvel0, actions)
+            grids = one_step_errors(env, ref, reference_mj_model(env, v, EVAL_SOLVER_ITERATIONS, EVAL_LS_ITERATIONS),
+                                    qpos0, qvel0, actions)
+            assert grids.max() < 1e-9, (env.spec.name, v, grids.max())
+            if must_converge:
+                assert training.max() < 1e-9, (env.spec.name, v, training.max())
+            else:
+                assert training.max() > 1e-4, (env.spec.name, v, training.max())  # the cap that stops short
+        assert full.opt.iterations == 100 and full.opt.ls_iterations == 50
