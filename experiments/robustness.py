@@ -15,8 +15,11 @@ compiled program per experiment, and writes to --out (results/robustness/):
 Experiments: `--experiment all` (SPEC's table), `--list`, ids of the registry; add your own with
 `--experiments-file FILE.yaml` (see experiments/configs/robustness_experiments.yaml) or
 `--custom "robot=hopper kind=awgn indices=0,1 c=0.1,1 [p=..] [id=..] [physics=torso_mass:2]
-[noise_kind=awgn noise_indices=7 noise_c=0.1]"` (repeatable). Kinds: awgn, impulse, torso_mass, stiffness,
-friction, damping, gravity, actuator_gain.
+[noise_kind=awgn noise_indices=7 noise_c=0.1] [torso_inertia=true]"` (repeatable). Kinds: awgn, impulse,
+torso_mass, stiffness, friction, damping, gravity, actuator_gain. Torso mass is E22 as written (the mass alone;
+torso_inertia=true also scales the torso's inertia). The grids step MuJoCo's solver up to 8 iterations
+(`--solver-iterations`, `--ls-iterations`; 0: the model file's 100 / 50), not training's 4, which stops short
+under perturbed physics (jsnn.robustness.EVAL_SOLVER_ITERATIONS).
 
 Common random numbers: both agents (every seed) see the same initial states and the same noise draws for the
 same (condition, episode); keys come from --seed and the episode index only. `--gymnasium` re-runs a few grid
