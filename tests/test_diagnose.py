@@ -89,3 +89,9 @@ def test_compile_times_reads_jax_compile_log():
     count = len(log.seconds)
     jax.block_until_ready(jax.jit(lambda x: x + 1)(jnp.arange(3.0)))
     assert len(log.seconds) == count
+
+
+def test_solver_caps_reports_points_that_stop_short(capsys):
+    solver_caps = load_script("experiments/diagnose/solver_caps.py")
+    assert solver_caps.main(["--robots", "hopper", "--unperturbed", "--starts", "1", "--steps", "30", "--caps", "4"]) == 0
+    assert "hopper unperturbed, cap 4/8: 0 of 1 points stop short (30 steps each)" in capsys.readouterr().out
