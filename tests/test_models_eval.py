@@ -333,3 +333,10 @@ def test_save_pytree_recovers_from_a_save_killed_between_its_renames(tmp_path):
     save_pytree(tmp_path / "seed_0", {"w": tree["w"] + 1})
     assert not path.with_name("seed_0.old").exists()
     np.testing.assert_array_equal(restore_pytree(path, tree)["w"], tree["w"] + 1)
+
+
+def test_solver_caps_along_trained_gaits(ddpg_run, capsys):
+    solver_caps = load_script("experiments/diagnose/solver_caps.py")
+    assert solver_caps.main(["--models", str(ddpg_run[0]), "--caps", "4", "--starts", "1", "--steps", "20"]) == 0
+    out = capsys.readouterr().out
+    assert "inverted_pendulum" in out and "cap 4/8: 0 of" in out and "steps stop short" in out

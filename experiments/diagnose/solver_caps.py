@@ -4,6 +4,8 @@ step again at each cap (`envs.parity.one_step_errors`). Prints, per robot and fa
 robustness grids' c values) where a cap's worst one-step relative error exceeds 1e-6, and the steps that did.
 
     python experiments/diagnose/solver_caps.py [--robots halfcheetah hopper] [--caps 4 8 16] [--starts 4] [--steps 300]
+    python experiments/diagnose/solver_caps.py --models models/halfcheetah-ddpg --caps 4 8 --starts 1 --steps 1000
+(the second: the unperturbed robot along the trained actors' own episodes)
 """
 
 from __future__ import annotations
@@ -24,7 +26,11 @@ def main(argv=None) -> int:
     p.add_argument("--starts", type=int, default=4, help="rollouts per grid point (seeds 0 ... starts-1)")
     p.add_argument("--steps", type=int, default=300, help="control steps per rollout")
     p.add_argument("--unperturbed", action="store_true", help="check the unperturbed robots only")
+    p.add_argument("--models", metavar="DIR", help="instead: the unperturbed robot driven by these trained models"
+                   " (each seed's deterministic actor, one episode of --steps per seed and start)")
     args = p.parse_args(argv)
+    if args.models:
+        return _trained_gaits(args)
     import jax
     import numpy as np
 
@@ -65,6 +71,51 @@ def main(argv=None) -> int:
                       f"short ({args.starts * args.steps} steps each)" + (": " + ", ".join(bad[cap]) if bad[cap] else ""),
                       flush=True)
     print(f"{time.time() - t0:.0f} s")
+    return 0
+
+
+def _trained_gaits(args) -> int:
+    """One-step errors along the trained actors' own episodes in Gymnasium (MuJoCo's 100 / 50), per cap."""
+    import jax
+    import mujoco
+    import numpy as np
+
+    import envs
+    from envs.parity import reference_mj_model
+    from jsnn.gym_adapter import make_act, make_gym_env
+    from jsnn.models import load_models
+
+    models = load_models(args.models)
+    env = envs.make(models.config.env)
+    act = make_act(models)
+    full = reference_mj_model(env, envs.PhysicsVariant())
+    for cap in args.caps:
+        capped = reference_mj_model(env, envs.PhysicsVariant(), cap, args.ls_iterations)
+        data = mujoco.MjData(capped)
+        worst, short, total = 0.0, 0, 0
+        for k, seed in enumerate(models.seed_ids):
+            params = jax.tree.map(lambda x, k=k: x[k], models.actor_params)
+            for start in range(args.starts):
+                genv = make_gym_env(models.config.env)
+                obs, _ = genv.reset(seed=start)
+                u = genv.unwrapped
+                u.model, u.data = full, mujoco.MjData(full)
+                qpos0, qvel0 = map(np.asarray, env.sample_initial_state(jax.random.PRNGKey(start)))
+                u.set_state(qpos0.astype(np.float64), qvel0.astype(np.float64))
+                obs = u._get_obs()
+                for _ in range(args.steps):
+                    a = np.asarray(act(params, obs[None]), np.float64)[0]
+                    data.qpos[:], data.qvel[:], data.ctrl[:] = u.data.qpos, u.data.qvel, np.clip(a, -1.0, 1.0)
+                    obs, _, terminated, _, _ = u.step(a)
+                    mujoco.mj_step(capped, data, nstep=env.frame_skip)
+                    want = np.concatenate([u.data.qpos[1:], u.data.qvel])
+                    e = np.max(np.abs(np.concatenate([data.qpos[1:], data.qvel]) - want) / (1.0 + np.abs(want)))
+                    worst, short, total = max(worst, e), short + int(e > 1e-6), total + 1
+                    if terminated:
+                        break
+                genv.close()
+        print(f"{models.config.env}, {args.models} ({len(models.seed_ids)} seeds x {args.starts} episodes), cap "
+              f"{cap}/{args.ls_iterations}: {short} of {total} steps stop short, worst {worst:.0e}", flush=True)
     return 0
 
 
