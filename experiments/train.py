@@ -38,7 +38,9 @@ def parse_args(argv=None):
     p.add_argument("--steps", type=int, help="environment steps per seed; default from the config (1M)")
     p.add_argument("--out", help="run directory (default runs/<algo>-<env>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    p.add_argument("--force", action="store_true", help="overwrite a different run in --out")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite a different run in --out (its checkpoints, best models, metrics and evaluations "
+                        "are removed first; with --resume: continue it under the changed config)")
     p.add_argument("--config", help="YAML or JSON file overriding config fields")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config field")
     p.add_argument("--bounds", help="FS-DDPG: a DDPG run directory or bounds.npz with the encoder bounds (E11)")
