@@ -12,6 +12,7 @@ compile, so the default table's 16 programs would otherwise spend ~8 minutes com
     python experiments/bench_envs.py                       # GPU: batches 1 16 1024 4096 16384
     python experiments/bench_envs.py --quick               # CPU smoke run
     python experiments/bench_envs.py --batches 1 1024 --robots hopper --steps 200
+    python experiments/bench_envs.py --solver-iterations 4 8   # training's cap next to the robustness grids'
 """
 
 from __future__ import annotations
@@ -119,29 +120,36 @@ def main(argv=None):
     parser.add_argument("--no-variants", action="store_true", help="skip the physics-variant runs")
     parser.add_argument("--compile-threads", type=int, default=min(16, os.cpu_count() or 1),
                         help="programs compiled at once (default: the CPU count, at most 16)")
+    parser.add_argument("--solver-iterations", nargs="+", type=int, default=[envs.DEFAULT_SOLVER_ITERATIONS],
+                        help="MuJoCo solver iteration caps, one set of rows each (default: training's)")
     parser.add_argument("--quick", action="store_true", help="CPU smoke run: small batches and steps")
     args = parser.parse_args(argv)
     if args.quick:
         args.batches, args.steps, args.variants, args.gym_steps = [16], 20, 4, 500
     bad = [b for b in args.batches if b < 1] + ([args.variants] if args.variants < 1 else [])
+    bad += [c for c in args.solver_iterations if c < 1]
     if bad or args.steps < 1 or args.compile_threads < 1:
-        parser.error("--batches, --steps, --variants and --compile-threads must be positive integers")
+        parser.error("--batches, --steps, --variants, --solver-iterations and --compile-threads must be positive "
+                     "integers")
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "
           f"steps per call {args.steps}\n")
-    robots = {name: envs.make(name) for name in args.robots}
+    # (robot, solver cap) -> env; the row label names the cap when more than one is asked for
+    robots = {(name, cap): envs.make(name, solver_iterations=cap) for cap in args.solver_iterations
+              for name in args.robots}
+    label = {key: key[0] if len(args.solver_iterations) == 1 else f"{key[0]}, solver {key[1]}" for key in robots}
     programs = {}  # (robot, batch, with physics variants) -> Program
-    limits = {name: envs.applicable_batch_limit(env) or float("inf") for name, env in robots.items()}
+    limits = {key: envs.applicable_batch_limit(env) or float("inf") for key, env in robots.items()}
     t0 = time.perf_counter()
-    for name, env in robots.items():
+    for key, env in robots.items():
         model = None if args.no_variants else torso_mass_grid(env, args.variants)
         for b in args.batches:
-            if b > limits[name]:
+            if b > limits[key]:
                 continue  # would deadlock the CPU backend (envs/cpu_batch.py): reported in the table
-            programs[name, b, False] = lower_mjx(env, b, args.steps)
+            programs[key, b, False] = lower_mjx(env, b, args.steps)
             if model is not None and b % args.variants == 0:
-                programs[name, b, True] = lower_mjx(env, b, args.steps, model)
+                programs[key, b, True] = lower_mjx(env, b, args.steps, model)
     t1 = time.perf_counter()
     with concurrent.futures.ThreadPoolExecutor(args.compile_threads) as pool:
         list(pool.map(Program.compile, programs.values()))
@@ -150,21 +158,22 @@ def main(argv=None):
 
     print("| robot | batch | env-steps/s | with %d physics variants | compile s |" % args.variants)
     print("|---|---:|---:|---:|---:|")
-    for name, env in robots.items():
+    for key, env in robots.items():
         for b in args.batches:
-            if (name, b, False) not in programs:
-                print(f"| {name} | {b} | (CPU: above cpu_batch_limit {limits[name]}) | - | - |", flush=True)
+            if (key, b, False) not in programs:
+                print(f"| {label[key]} | {b} | (CPU: above cpu_batch_limit {limits[key]}) | - | - |", flush=True)
                 continue
-            plain = programs[name, b, False]
-            if (name, b, True) in programs:
-                var = f"{time_mjx(programs[name, b, True]):,.0f}"
+            plain = programs[key, b, False]
+            if (key, b, True) in programs:
+                var = f"{time_mjx(programs[key, b, True]):,.0f}"
             elif args.no_variants:
                 var = "-"
             else:
                 var = f"(batch < {args.variants})" if b < args.variants else "(not a multiple)"
-            print(f"| {name} | {b} | {time_mjx(plain):,.0f} | {var} | {plain.compile_s:.1f} |", flush=True)
-        gsps = bench_gymnasium(env.spec.gym_id, args.gym_steps)
-        print(f"| {name} (Gymnasium CPU, 1 env) | 1 | {gsps:,.0f} | - | - |", flush=True)
+            print(f"| {label[key]} | {b} | {time_mjx(plain):,.0f} | {var} | {plain.compile_s:.1f} |", flush=True)
+        if key[1] == args.solver_iterations[-1]:
+            gsps = bench_gymnasium(env.spec.gym_id, args.gym_steps)
+            print(f"| {key[0]} (Gymnasium CPU, 1 env) | 1 | {gsps:,.0f} | - | - |", flush=True)
 
 
 if __name__ == "__main__":
