@@ -75,13 +75,15 @@ def main(argv=None) -> int:
 
 
 def _trained_gaits(args) -> int:
-    """One-step errors along the trained actors' own episodes in Gymnasium (MuJoCo's 100 / 50), per cap."""
+    """One-step errors along the trained actors' own episodes in Gymnasium (MuJoCo's 100 / 50), per cap: each
+    seed's episode is played once at MuJoCo's caps, its actions recorded, and replayed by `one_step_errors`
+    (deterministic CPU MuJoCo: the same states)."""
     import jax
     import mujoco
     import numpy as np
 
     import envs
-    from envs.parity import reference_mj_model
+    from envs.parity import one_step_errors, reference_mj_model
     from jsnn.gym_adapter import make_act, make_gym_env
     from jsnn.models import load_models
 
@@ -89,33 +91,30 @@ def _trained_gaits(args) -> int:
     env = envs.make(models.config.env)
     act = make_act(models)
     full = reference_mj_model(env, envs.PhysicsVariant())
+    episodes = []  # (qpos0, qvel0, actions [T, act]) per seed and start
+    for k, seed in enumerate(models.seed_ids):
+        params = jax.tree.map(lambda x, k=k: x[k], models.actor_params)
+        for start in range(args.starts):
+            genv = make_gym_env(models.config.env)
+            genv.reset(seed=start)
+            u = genv.unwrapped
+            u.model, u.data = full, mujoco.MjData(full)
+            qpos0, qvel0 = (np.asarray(x, np.float64) for x in env.sample_initial_state(jax.random.PRNGKey(start)))
+            u.set_state(qpos0, qvel0)
+            obs, actions = u._get_obs(), []
+            for _ in range(args.steps):
+                actions.append(np.asarray(act(params, obs[None]), np.float64)[0])
+                obs, _, terminated, _, _ = u.step(actions[-1])
+                if terminated:
+                    break
+            genv.close()
+            episodes.append((qpos0, qvel0, np.stack(actions)))
     for cap in args.caps:
         capped = reference_mj_model(env, envs.PhysicsVariant(), cap, args.ls_iterations)
-        data = mujoco.MjData(capped)
-        worst, short, total = 0.0, 0, 0
-        for k, seed in enumerate(models.seed_ids):
-            params = jax.tree.map(lambda x, k=k: x[k], models.actor_params)
-            for start in range(args.starts):
-                genv = make_gym_env(models.config.env)
-                obs, _ = genv.reset(seed=start)
-                u = genv.unwrapped
-                u.model, u.data = full, mujoco.MjData(full)
-                qpos0, qvel0 = map(np.asarray, env.sample_initial_state(jax.random.PRNGKey(start)))
-                u.set_state(qpos0.astype(np.float64), qvel0.astype(np.float64))
-                obs = u._get_obs()
-                for _ in range(args.steps):
-                    a = np.asarray(act(params, obs[None]), np.float64)[0]
-                    data.qpos[:], data.qvel[:], data.ctrl[:] = u.data.qpos, u.data.qvel, np.clip(a, -1.0, 1.0)
-                    obs, _, terminated, _, _ = u.step(a)
-                    mujoco.mj_step(capped, data, nstep=env.frame_skip)
-                    want = np.concatenate([u.data.qpos[1:], u.data.qvel])
-                    e = np.max(np.abs(np.concatenate([data.qpos[1:], data.qvel]) - want) / (1.0 + np.abs(want)))
-                    worst, short, total = max(worst, e), short + int(e > 1e-6), total + 1
-                    if terminated:
-                        break
-                genv.close()
+        errors = np.concatenate([one_step_errors(env, full, capped, *episode) for episode in episodes])
         print(f"{models.config.env}, {args.models} ({len(models.seed_ids)} seeds x {args.starts} episodes), cap "
-              f"{cap}/{args.ls_iterations}: {short} of {total} steps stop short, worst {worst:.0e}", flush=True)
+              f"{cap}/{args.ls_iterations}: {int((errors > 1e-6).sum())} of {errors.size} steps stop short, worst "
+              f"{errors.max():.0e}", flush=True)
     return 0
 
 
