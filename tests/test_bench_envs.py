@@ -34,3 +34,9 @@ def test_quick_table(capsys):
     assert all(float(v.replace(",", "")) > 0 for v in row.groups())
     assert re.search(r"^\| hopper \(Gymnasium CPU, 1 env\) \| 1 \| [\d,]+ \|", out, re.M), out
     assert "2 programs traced" in out
+
+
+def test_bad_solver_cap_is_refused_before_any_compile(capsys):
+    with pytest.raises(SystemExit):
+        bench_envs.main(["--quick", "--solver-iterations", "4", "0"])
+    assert "--solver-iterations" in capsys.readouterr().err
