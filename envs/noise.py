@@ -108,8 +108,9 @@ def round_down_first_digit(m: Union[float, np.ndarray]) -> np.ndarray:
     ok = np.isfinite(m) & (m > 0)
     e = np.floor(np.log10(m[ok]))
     scale = 10.0 ** e
-    # relative epsilon so that exact decimal values (0.3 = 2.9999...e-1 in binary) keep their digit
-    digit = np.floor(m[ok] / scale * (1.0 + 1e-9))
+    # relative epsilon so that decimal values keep their digit: 0.3 is 2.9999...e-1 in binary, and a float32
+    # mean (evaluate.py's) 0.7 is 0.69999999 in float64; 1e-6 is above float32's rounding (6e-8)
+    digit = np.floor(m[ok] / scale * (1.0 + 1e-6))
     digit = np.clip(digit, 1.0, 9.0)
     out[ok] = digit * scale
     return out

@@ -6,8 +6,10 @@ parameters of each actuator scaled: a factor per actuator, e.g. 0 for a failed m
 
 Each variant copies the base ``mujoco.MjModel`` on CPU, scales the fields, calls ``mujoco.mj_setConst``
 so that the derived constants MuJoCo computes from masses (body_subtreemass, body_invweight0,
-dof_invweight0, actuator_acc0, stat.meaninertia, ...) are recomputed rather than left stale, and is put on
-the device with ``mjx.put_model``; the variants are then stacked leaf by leaf into one ``mjx.Model`` with
+dof_invweight0, actuator_acc0, dof_M0, ...) are recomputed rather than left stale (not ``stat.meaninertia`` /
+``stat.meanmass``, which mj_setConst leaves as compiled: MJX never reads ``m.stat``; CPU MuJoCo scales its solver
+tolerance by it, as a Gym user's ``body_mass *= c`` would leave it too), and is put on the device with
+``mjx.put_model``; the variants are then stacked leaf by leaf into one ``mjx.Model`` with
 a leading axis, so ``jax.vmap(env.step, in_axes=(0, 0, 0))(states, actions, batched_model)`` (or
 :class:`envs.wrappers.BatchedEnv` with ``model=``) steps the whole grid as one batch.
 

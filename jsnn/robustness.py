@@ -1015,14 +1015,12 @@ def gymnasium_spot_check(exp: Experiment, env, agents: Sequence[EvalAgent], cond
                 for t in range(exp.episode_length):
                     seen = noisy(jax.random.fold_in(k_obs, t), jnp.asarray(obs), cd.noise, mags)
                     action = np.asarray(act(params, seen[None])[0], np.float64)
-                    if not np.all(np.isfinite(action)):
-                        length += 1
-                        break
-                    obs, r, term, _, _ = u.step(action)
+                    finite = bool(np.all(np.isfinite(action)))  # as envs.core's step: a NaN action steps
+                    obs, r, term, _, _ = u.step(np.where(np.isfinite(action), action, 0.0))  # as 0, then ends
                     obs = np.asarray(obs, np.float32)
                     total += float(r)
                     length += 1
-                    if term:
+                    if term or not finite:
                         break
                 rows.append({"experiment": exp.id, "agent": a.name, "seed": a.seed_ids[0], "condition": g,
                              "c": cd.c, "p": cd.p, "episode": e, "mjx_return": float(grid.returns[a.name][0, g, e]),

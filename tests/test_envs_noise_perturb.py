@@ -19,6 +19,9 @@ M = np.array([0.09, 2.0, 10.0, 0.5, 3.0], np.float32)
 def test_magnitudes_round_down_e19():
     np.testing.assert_allclose(envs.round_down_first_digit([0.0974, 2.37, 13.5, 0.3, 7.0, 0.0]),
                                [0.09, 2.0, 10.0, 0.3, 7.0, 0.0])
+    # float32 means (as evaluate.py stores them) of decimal values keep their digit: 0.7f is 0.69999999 in float64
+    np.testing.assert_allclose(envs.round_down_first_digit(np.float32([0.7, 0.29999998, 0.0974, 2.37])),
+                               [0.7, 0.3, 0.09, 2.0])
     obs = np.array([[0.0974, -2.37, 13.5, 0.0], [-0.0974, 2.37, -13.5, 0.0]])
     np.testing.assert_allclose(envs.magnitudes(obs), [0.09, 2.0, 10.0, 0.0])
     np.testing.assert_allclose(envs.magnitudes(obs[None]), [0.09, 2.0, 10.0, 0.0])  # any leading axes

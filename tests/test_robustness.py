@@ -106,6 +106,20 @@ def test_gymnasium_spot_check(run1):
         assert abs(int(r["mjx_length"]) - int(r["gymnasium_length"])) <= 2, r
 
 
+def test_gymnasium_spot_check_counts_a_nan_actions_step_as_mjx_does(cli, agents, tmp_path):
+    """A non-finite action steps as 0 and ends the episode (envs.core): that step's reward counts in both."""
+    broken = [rb.EvalAgent(a.name, a.agent, jax.tree.map(lambda x: np.full_like(x, np.nan), a.params), a.seed_ids)
+              for a in agents]
+    cli.main(["--custom", AWGN, "--out", str(tmp_path), "--seed", str(SEED), "--gymnasium", "--gymnasium-episodes",
+              "1"], agents={ROBOT: broken})
+    rows = _rows(tmp_path / "tiny-awgn_gymnasium.csv")
+    assert rows
+    for r in rows:
+        assert r["mjx_length"] == r["gymnasium_length"] == "1", r
+        np.testing.assert_allclose(float(r["gymnasium_return"]), float(r["mjx_return"]), rtol=1e-5)
+        assert float(r["mjx_return"]) > 0  # InvertedPendulum's alive reward
+
+
 def test_zero_noise_reproduces_unperturbed_exactly(run1):
     out, res = run1
     for exp_id in ("tiny-awgn", "tiny-impulse"):
