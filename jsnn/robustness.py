@@ -736,9 +736,11 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
                                recompute: bool = False, log=print) -> np.ndarray:
     """M for ``robot`` from ``<out_dir>/magnitudes_<robot>.json``, computed (and cached) from the DDPG models'
     unperturbed rollouts when missing, when ``recompute``, or when the cached file came from other models (with
-    ``ddpg`` given: other parameters, by their digest; without: another ``source``) or other rollouts."""
+    ``ddpg`` given: other parameters, by their digest; without: another ``source``) or other rollouts (episodes,
+    length, seed, ``env``'s solver caps; a file without one of these fields is taken as matching it)."""
     path = magnitudes_path(out_dir, robot)
     digest = None if ddpg is None else params_digest(ddpg.params)
+    solver = [int(env.mj_model.opt.iterations), int(env.mj_model.opt.ls_iterations)]  # the rollouts' caps
     if path.is_file() and not recompute:
         cached = json.loads(path.read_text())
         if digest is not None:
@@ -747,13 +749,14 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
             same_source = not source or not cached.get("source") or cached.get("source") == source
         same_protocol = (cached.get("episodes", episodes) == episodes
                          and cached.get("episode_length", episode_length) == episode_length
-                         and cached.get("seed", seed) == seed)
+                         and cached.get("seed", seed) == seed and cached.get("solver", solver) == solver)
         if (cached.get("robot") == robot and same_source and same_protocol
                 and len(cached["magnitudes"]) == env.observation_size):
             log(f"magnitudes M for {robot} from {path}")
             return np.asarray(cached["magnitudes"], np.float64)
         log(f"{path} was computed from other models or rollouts ({cached.get('source')}, "
-            f"{cached.get('episodes')} x {cached.get('episode_length')} steps, seed {cached.get('seed')}); recomputing")
+            f"{cached.get('episodes')} x {cached.get('episode_length')} steps, seed {cached.get('seed')}, solver caps "
+            f"{cached.get('solver')}); recomputing")
     if ddpg is None:
         raise ValueError(f"no magnitudes for {robot}: {path} does not exist and no DDPG models are loaded to "
                          f"compute them from (E19 uses the trained DDPG); pass DDPG models with --models or "
@@ -766,7 +769,7 @@ def load_or_compute_magnitudes(out_dir, robot: str, env, ddpg: Optional[EvalAgen
     doc = {"robot": robot, "magnitudes": m["magnitudes"].tolist(), "mean_abs": m["mean_abs"].tolist(),
            "source": source, "agent": ddpg.name, "seeds": list(ddpg.seed_ids), "params_sha256": digest,
            "episodes": int(episodes),
-           "episode_length": int(episode_length), "seed": int(seed),
+           "episode_length": int(episode_length), "seed": int(seed), "solver": solver,
            "unperturbed_return_mean": m["return_mean"], "unperturbed_returns": m["returns"].tolist(),
            "rule": "E19: M_i = mean |S_i| over unperturbed DDPG rollouts, rounded down to the first significant digit"}
     from jsnn.checkpoint import atomic_write_text

@@ -322,3 +322,7 @@ def test_magnitudes_cache_is_reused_only_for_the_same_models_and_rollouts(tmp_pa
         rb.params_digest(retrained.params)
     np.testing.assert_array_equal(load(None, episodes=5), load(retrained, episodes=5))  # no DDPG: the cache
     assert calls == [15, 15, 5]
+    capped = envs.make("hopper", solver_iterations=8)  # rollouts at other solver caps: recomputed
+    rb.load_or_compute_magnitudes(tmp_path, "hopper", capped, retrained, episodes=5, log=lambda *_: None)
+    assert calls == [15, 15, 5, 5]
+    assert json.loads(rb.magnitudes_path(tmp_path, "hopper").read_text())["solver"] == [8, 8]
