@@ -135,6 +135,9 @@ def make_agent(config: TrainConfig, action_size: int, bounds: tuple[Any, Any] | 
         raise ValueError(f"bounds must be two [d] arrays, got shapes {s_min.shape} and {s_max.shape}")
     if not (np.all(np.isfinite(s_min)) and np.all(np.isfinite(s_max))):
         raise ValueError("bounds contain NaN or inf")
+    if np.any(np.asarray(s_min) > np.asarray(s_max)):
+        bad = np.flatnonzero(np.asarray(s_min) > np.asarray(s_max)).tolist()
+        raise ValueError(f"bounds have s_min > s_max at observation indices {bad} (swapped min and max?)")
     lif = LIFParameters(beta=config.surrogate_beta, surrogate=config.surrogate, detach_reset=config.detach_reset)
     encoder = EncoderParameters(t_sim=config.t_sim, rescale=config.encoder_rescale)
     unroll = True if config.scan_unroll == 0 else config.scan_unroll

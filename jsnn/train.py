@@ -147,16 +147,18 @@ class Trainer:
         """updates_per_step updates (`update`) in a lax.scan, then the layer diagnostics of the updated networks
         on one more replay batch (`losses.layer_diagnostics`; they do not feed the learning). Only the learned
         fields are carried through the loop; replay, environments and noise are read-only there (closed over),
-        so the compiled loop holds no second copy of the replay."""
-        keys = jax.random.split(jax.random.fold_in(state.key, 1), self.config.updates_per_step)
+        so the compiled loop holds no second copy of the replay. Its keys come from a split of state.key, which
+        advances: no key of `vector_step`'s (fold_in(k, j) is split(k, n)[j] under JAX's partitionable threefry)."""
+        key, k_updates, k_probe = jax.random.split(state.key, 3)
+        keys = jax.random.split(k_updates, self.config.updates_per_step)
         replay = state.replay
 
         def one_update(learner: TrainState, key: jax.Array) -> tuple[TrainState, dict[str, jax.Array]]:
             return self.update_on_batch(learner, replay_sample(replay, key, self.config.batch_size))
 
         learner, metrics = jax.lax.scan(one_update, state.replace(replay=None, env_state=None, noise=None), keys)
-        state = state.replace(**{f: getattr(learner, f) for f in _LEARNED_FIELDS})
-        probe = replay_sample(replay, jax.random.fold_in(state.key, 2), self.config.batch_size)
+        state = state.replace(key=key, **{f: getattr(learner, f) for f in _LEARNED_FIELDS})
+        probe = replay_sample(replay, k_probe, self.config.batch_size)
         diagnostics = losses.layer_diagnostics(self.agent, state.actor, state.critic, probe)
         return state, {**jax.tree.map(jnp.mean, metrics), **diagnostics}
 
@@ -171,7 +173,7 @@ class Trainer:
         start_steps = state.steps if start_steps is None else start_steps
         n = self.config.envs_per_seed
 
-        learned_fields = lambda s: {f: getattr(s, f) for f in _LEARNED_FIELDS}
+        learned_fields = lambda s: {f: getattr(s, f) for f in _LEARNED_FIELDS + ("key",)}  # learn advances key
 
         def learn(state):  # only the learned fields leave the branch: replay and envs are read there, not copied
             state, metrics = self.learn(state)

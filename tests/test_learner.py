@@ -423,3 +423,39 @@ def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_st
     update_conds = [e for e in conds if any(x.primitive.name == "scan" and x.params["length"] == cfg.updates_per_step
                                              for b in e.params["branches"] for x in _eqns(b.jaxpr))]
     assert len(update_conds) == 1, f"{len(conds)} conds, {len(update_conds)} around the updates"
+
+
+def test_learning_draws_no_key_of_the_next_vector_step(monkeypatch):
+    """The replay batches of `learn` (updates and the diagnostics' probe) and the exploration noise of the next
+    `vector_step` use different keys (under JAX's partitionable threefry fold_in(k, j) == split(k, n)[j], so
+    keys folded from the carry collided with the next step's split)."""
+    import jsnn.train as train_mod
+    from jsnn.train import make_train
+
+    drawn = {"learn": [], "noise": []}
+    as_bytes = lambda k: np.asarray(jax.random.key_data(k) if jnp.issubdtype(k.dtype, jax.dtypes.prng_key)
+                                    else k).tobytes()
+    sample, noise = train_mod.replay_sample, train_mod.noise_sample
+    monkeypatch.setattr(train_mod, "replay_sample", lambda r, k, b: drawn["learn"].append(as_bytes(k)) or
+                        sample(r, k, b))
+    monkeypatch.setattr(train_mod, "noise_sample", lambda k, *a: drawn["noise"].append(as_bytes(k)) or noise(k, *a))
+    cfg = _tiny_config("ddpg", seeds=1, envs_per_seed=2, learning_starts=2, total_steps=16, eval_every=16)
+    trainer = make_train(cfg, _LinearEnv(2), make_agent(cfg, 1))
+    s = jax.tree.map(lambda x: x[0], trainer.init_seeds(jax.random.split(jax.random.PRNGKey(5), 1)))
+    with jax.disable_jit():
+        for _ in range(4):
+            s, _ = trainer.vector_step(s)
+            s, _ = trainer.learn(s)
+        s, _ = trainer.vector_step(s)
+    assert len(drawn["learn"]) == 4 * (cfg.updates_per_step + 1) and len(drawn["noise"]) == 5
+    assert not set(drawn["learn"]) & set(drawn["noise"])
+
+
+@pytest.mark.parametrize("bounds, message", [
+    ((np.zeros(3), np.ones(2)), "two \\[d\\] arrays"),
+    ((np.array([0.0, np.nan, 0.0]), np.ones(3)), "NaN or inf"),
+    ((np.array([0.0, 2.0, 0.0]), np.ones(3)), "s_min > s_max at observation indices \\[1\\]"),
+])
+def test_fsddpg_refuses_bad_bounds_by_name(bounds, message):
+    with pytest.raises(ValueError, match=message):
+        make_agent(_tiny_config("fsddpg"), 1, bounds)

@@ -44,9 +44,15 @@ def _npz(path):
 
 
 def _assert_same(a: dict, b: dict, rtol=1e-6, atol=1e-7):
+    """Equal up to float rounding. The sharded CPU program is not bitwise the one-device one (XLA picks kernels by
+    the per-device batch: a few ulps in a fifth of the elements, session 33); a few training updates carry such a
+    difference into a small weight at the ulps of its layer's scale (RMSProp divides by sqrt(v)), so the absolute
+    tolerance is also taken relative to each array's largest magnitude. A wrong seed or lane is off by O(1)."""
     assert sorted(a) == sorted(b)
     for k in a:
-        np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=atol, err_msg=k)
+        scale = float(np.max(np.abs(b[k]))) if np.size(b[k]) and np.issubdtype(np.asarray(b[k]).dtype, np.floating) \
+            else 0.0
+        np.testing.assert_allclose(a[k], b[k], rtol=rtol, atol=max(atol, rtol * scale), err_msg=k)
 
 
 @pytest.fixture(scope="module")
