@@ -374,6 +374,8 @@ def main(argv=None):
     ap.add_argument("--envs-per-seed", type=int, default=8, help="training layout (default 8: train.py's on a GPU)")
     ap.add_argument("--train-chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
     ap.add_argument("--train-chunks", type=int, default=2)
+    ap.add_argument("--train-algos", nargs="+", default=["ddpg", "fsddpg"], choices=["ddpg", "fsddpg"],
+                    help="jsnn agents timed in the training part (a short lease: ddpg, goal 2's figure)")
     ap.add_argument("--update-scan", type=int, default=50, help="updates per jitted call in the jsnn update timing")
     ap.add_argument("--repeats", type=int, default=10)
     ap.add_argument("--replay-rows", type=int, default=100_000, help="random transitions in the update benches")
@@ -542,7 +544,7 @@ def main(argv=None):
     else:
         import bench_train
 
-        for algo in ("ddpg", "fsddpg"):
+        for algo in args.train_algos:
             r, err = _try(bench_train.measure_training, algo, args.env, args.seeds, args.envs_per_seed,
                           args.train_chunk_steps, args.train_chunks, train_extra)
             train[algo] = r
