@@ -121,4 +121,10 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    from jsnn.config import ConfigError
+
+    try:
+        main()
+    except (ConfigError, ValueError) as e:  # a bad --env / --set / count: the message names it
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -119,6 +119,8 @@ def main(argv=None):
     ap.add_argument("--n", type=int, default=100, help="number N of equidistant inputs (rows)")
     ap.add_argument("--out", default="results/encoder_entropy.png", help="figure path (PNG)")
     args = ap.parse_args(argv)
+    if args.n < 1:
+        ap.error(f"--n must be >= 1 (inputs per profile), got {args.n}")
 
     grid = dict(QUICK_GRID if args.quick else FULL_GRID)
     spec_row = np.array([getattr(SPEC, f) for f in FIELDS], np.float32)

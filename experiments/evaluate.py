@@ -87,6 +87,9 @@ def main(argv=None) -> int:
     if args.episodes < 1:
         print("error: --episodes must be >= 1", file=sys.stderr)
         return 2
+    if args.episode_length is not None and args.episode_length < 1:
+        print("error: --episode-length must be >= 1", file=sys.stderr)
+        return 2
     import jax
     import numpy as np
 
@@ -98,7 +101,7 @@ def main(argv=None) -> int:
     except ModelLoadError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    T = int(args.episode_length or models.config.episode_length)
+    T = int(models.config.episode_length if args.episode_length is None else args.episode_length)
     t0 = time.time()
     from envs import CpuBatchLimitError
 

@@ -84,6 +84,8 @@ def main(argv=None) -> int:
     from jsnn.plotting import learning_curve_figure, plt
 
     root = pathlib.Path(args.runs)
+    if not root.is_dir():
+        p.error(f"--runs {root}: not a directory (the folder holding <algo>-<robot> run directories)")
     figs = pathlib.Path(args.figures)
     lines = ["| robot | agent | jsnn (MJX) | jsnn best models in Gymnasium | study | wall-clock | device |",
              "|---|---|---|---|---|---|---|"]

@@ -230,10 +230,15 @@ def main(argv=None, agents=None):
 
 if __name__ == "__main__":
     from envs import CpuBatchLimitError
+    from jsnn.models import ModelLoadError
+    from jsnn.robustness import ExperimentError
 
     try:
         r = main()
     except CpuBatchLimitError as e:  # a grid condition larger than the CPU can step at once (envs/cpu_batch.py)
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    except (ExperimentError, ModelLoadError) as e:  # a bad experiment entry or --models: the message names it
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     sys.exit(r if isinstance(r, int) else 0)

@@ -94,7 +94,12 @@ def build_config(args):
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
     if "neuron_kernel" not in explicit:  # fused Pallas kernels on a GPU: an FS-DDPG update of 5 seeds 2.34 -> 1.73
         overrides.append(f"neuron_kernel={host_kernel()}")  # ms on an H100 (BENCHMARKS.md); no effect on DDPG
-    env = args.env.lower()
+    import envs
+
+    try:  # the robot's canonical name (Gymnasium ids and aliases too), so that its study preset is found
+        env = envs.get_spec(args.env).name
+    except ValueError as e:
+        raise config_lib.ConfigError(f"--env: {e}") from None
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())
     return config
@@ -147,7 +152,18 @@ def main(argv=None) -> int:
     bounds = None
     if config.algo == "fsddpg":
         if args.bounds:
-            bounds = load_bounds(args.bounds)
+            try:
+                bounds = load_bounds(args.bounds)
+            except (FileNotFoundError, ValueError) as e:
+                print(f"--bounds: {e}", file=sys.stderr)
+                return 2
+            import envs
+
+            obs_size = envs.make(config.env).observation_size
+            if bounds[0].shape != (obs_size,):
+                print(f"--bounds: {args.bounds} holds bounds for {bounds[0].shape[0]} observations; {config.env} has"
+                      f" {obs_size} (bounds from another robot's DDPG run?)", file=sys.stderr)
+                return 2
         elif not (args.resume and (out / BOUNDS_FILE).is_file()):
             shipped = MODELS_DIR / f"{config.env}-ddpg"
             print("FS-DDPG needs the encoder's observation bounds (SPEC E11) from a trained DDPG run:\n"

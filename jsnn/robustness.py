@@ -239,7 +239,10 @@ def _floats(v) -> tuple[float, ...]:
         v = [x for x in v.replace(";", ",").strip("[]() ").split(",") if x.strip()]
     if isinstance(v, (int, float)):
         v = [v]
-    return tuple(float(x) for x in v)
+    try:
+        return tuple(float(x) for x in v)
+    except (TypeError, ValueError):
+        raise ExperimentError(f"expected numbers, got {v!r}") from None
 
 
 def _ints(v) -> tuple[int, ...]:
@@ -249,8 +252,11 @@ def _ints(v) -> tuple[int, ...]:
         v = [v]
     out = []
     for x in v:
-        f = float(x)
-        if f != int(f):
+        try:
+            f = float(x)
+        except (TypeError, ValueError):
+            raise ExperimentError(f"expected integers, got {v!r}") from None
+        if not math.isfinite(f) or f != int(f):
             raise ExperimentError(f"expected integers, got {v!r}")
         out.append(int(f))
     return tuple(out)

@@ -64,10 +64,22 @@ def load_bounds(path: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
             f"no observation bounds at {file}. FS-DDPG's encoder needs the bounds of E11 from a trained DDPG run:"
             f" run `python experiments/train.py --env <env> --algo ddpg --out runs/ddpg-<env>` first and pass"
             f" --bounds runs/ddpg-<env>")
-    with np.load(file) as data:
-        if "s_min" not in data or "s_max" not in data:
-            raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
-        return np.asarray(data["s_min"], np.float32), np.asarray(data["s_max"], np.float32)
+    try:
+        with np.load(file) as data:
+            if "s_min" not in data or "s_max" not in data:
+                raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
+            s_min, s_max = np.asarray(data["s_min"], np.float32), np.asarray(data["s_max"], np.float32)
+    except (OSError, EOFError, ValueError) as e:
+        if isinstance(e, ValueError) and "must hold" in str(e):
+            raise
+        raise ValueError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
+    if s_min.ndim != 1 or s_min.shape != s_max.shape:
+        raise ValueError(f"{file}: s_min and s_max must be two [d] arrays, got shapes {s_min.shape}, {s_max.shape}")
+    if not (np.all(np.isfinite(s_min)) and np.all(np.isfinite(s_max))):
+        raise ValueError(f"{file}: the bounds contain NaN or inf")
+    if np.any(s_min > s_max):
+        raise ValueError(f"{file}: s_min > s_max at observation indices {np.flatnonzero(s_min > s_max).tolist()}")
+    return s_min, s_max
 
 
 def save_bounds(path: pathlib.Path, **arrays) -> None:

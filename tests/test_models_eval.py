@@ -304,6 +304,19 @@ def test_evaluate_cli_errors(tmp_path, capsys):
     assert evaluate_cli.main([str(tmp_path / "missing")]) == 2
     assert "model directory not found" in capsys.readouterr().err
     assert evaluate_cli.main([str(tmp_path), "--episodes", "0"]) == 2
+    for length in ("0", "-1"):  # 0 was read as "the run's" and -1 gave returns of 0
+        assert evaluate_cli.main([str(tmp_path), "--episode-length", length]) == 2
+        assert "--episode-length must be >= 1" in capsys.readouterr().err
+
+
+def test_report_and_encoder_entropy_refuse_bad_input(tmp_path, capsys):
+    report_cli, entropy_cli = load_script("experiments/report.py"), load_script("experiments/encoder_entropy.py")
+    with pytest.raises(SystemExit):
+        report_cli.main(["--runs", str(tmp_path / "missing")])
+    assert "not a directory" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        entropy_cli.main(["--quick", "--n", "0"])
+    assert "--n must be >= 1" in capsys.readouterr().err
 
 
 def test_evaluate_cli_fsddpg_spiking_in_both_simulators(fsddpg_run, tmp_path):

@@ -217,7 +217,9 @@ def test_custom_yaml_and_validation():
     assert by_id["hop-awgn-top-vel-heavy"].physics == (("torso_mass", 1.5),)
     for bad in ("robot=hopper kind=awgn", "robot=hopper kind=laser c=1", "robot=nope kind=mass c=1",
                 "robot=hopper kind=awgn indices=0 c=-1", "robot=hopper kind=impulse indices=0 c=1 p=2",
-                "robot=hopper kind=torso_mass c=1 physics=torso_mass:2", "robot=hopper kind=awgn indices=0 c=1 x=1"):
+                "robot=hopper kind=torso_mass c=1 physics=torso_mass:2", "robot=hopper kind=awgn indices=0 c=1 x=1",
+                "robot=hopper kind=awgn indices=0 c=abc", "robot=hopper kind=awgn indices=x c=1",
+                "robot=hopper kind=awgn indices=nan c=1"):
         with pytest.raises(rb.ExperimentError):
             rb.parse_custom(bad)
 

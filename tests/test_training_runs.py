@@ -387,6 +387,24 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
     with pytest.raises(ValueError, match="checkpoint_minutes"):
         train_run(_pendulum_config(), tmp_path / "z", checkpoint_minutes=float("inf"))
+    assert train_cli.main(["--env", "nosuchbot", "--algo", "ddpg", "--out", str(tmp_path / "n")]) == 2
+    assert "unknown environment 'nosuchbot'" in capsys.readouterr().err
+    # Gymnasium ids name the robot: the study's preset is used (it was dropped for 'hopper-v4')
+    assert train_cli.build_config(train_cli.parse_args(["--env", "Hopper-v4", "--algo", "ddpg"])) == \
+        train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "ddpg"]))
+    bad = {"missing.npz": None, "nokeys.npz": {"lo": np.zeros(11)}, "garbage.npz": b"not an npz",
+           "swapped.npz": {"s_min": np.ones(11), "s_max": np.zeros(11)},
+           "nan.npz": {"s_min": np.full(11, np.nan), "s_max": np.ones(11)},
+           "cheetah.npz": {"s_min": np.zeros(17), "s_max": np.ones(17)}}
+    for name, content in bad.items():
+        path = tmp_path / name
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        elif content is not None:
+            np.savez(path, **content)
+        assert train_cli.main(["--env", "hopper", "--bounds", str(path), "--out", str(tmp_path / "b")]) == 2, name
+        assert "--bounds:" in capsys.readouterr().err, name
+        assert not (tmp_path / "b").exists(), name  # refused before anything is written
     assert train_cli.main(["--env", "hopper", "--algo", "ddpg", "--out", str(tmp_path / "none"), "--finalize"]) == 1
     assert "not a training run directory" in capsys.readouterr().err
     (tmp_path / "bare").mkdir()
