@@ -128,9 +128,14 @@ def main(argv=None):
         args.batches, args.steps, args.variants, args.gym_steps = [16], 20, 4, 500
     bad = [b for b in args.batches if b < 1] + ([args.variants] if args.variants < 1 else [])
     bad += [c for c in args.solver_iterations if c < 1]
-    if bad or args.steps < 1 or args.compile_threads < 1:
-        parser.error("--batches, --steps, --variants, --solver-iterations and --compile-threads must be positive "
-                     "integers")
+    if bad or args.steps < 1 or args.compile_threads < 1 or args.gym_steps < 1:
+        parser.error("--batches, --steps, --variants, --solver-iterations, --gym-steps and --compile-threads must be "
+                     "positive integers")
+    for name in args.robots:
+        try:
+            envs.get_spec(name)
+        except ValueError as e:
+            parser.error(f"--robots: {e}")
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({device.platform}), jax {jax.__version__}, "

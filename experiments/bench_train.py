@@ -90,6 +90,8 @@ def main(argv=None):
     p.add_argument("--json", default=None, metavar="PATH",
                    help="also append each row to PATH as one JSON object per line (for scripts that pick a layout)")
     args = p.parse_args(argv)
+    if args.chunks < 1 or args.chunk_steps < 1:
+        p.error("--chunks and --chunk-steps must be >= 1")
 
     import jax
 

@@ -185,8 +185,15 @@ def main(argv=None, agents=None):
             robot_agents, _, source = load_agents(robot, args.models)
         env = get_env(robot, args.solver_iterations, args.ls_iterations)
         if args.magnitudes:
-            doc = json.loads(pathlib.Path(args.magnitudes).read_text())
-            mags = np.asarray(doc["magnitudes"] if isinstance(doc, dict) else doc, np.float64)
+            try:
+                doc = json.loads(pathlib.Path(args.magnitudes).read_text())
+                mags = np.asarray(doc["magnitudes"] if isinstance(doc, dict) else doc, np.float64)
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise SystemExit(f"--magnitudes {args.magnitudes}: not a magnitudes file (a JSON list of M_i, or "
+                                 f"{{\"magnitudes\": [...]}}): {e!r}") from None
+            if mags.shape != (env.observation_size,):
+                raise SystemExit(f"--magnitudes {args.magnitudes}: {mags.shape} values; {robot} has "
+                                 f"{env.observation_size} observations")
             print(f"magnitudes M for {robot} from {args.magnitudes}")
         else:
             ddpg = next((a for a in robot_agents if not a.agent.spiking), None)

@@ -360,11 +360,14 @@ def load_experiments_file(path: str | pathlib.Path) -> list[Experiment]:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ExperimentError(f"experiments file not found: {path}")
-    data = yaml.safe_load(path.read_text()) or []
+    try:
+        data = yaml.safe_load(path.read_text()) or []
+    except (yaml.YAMLError, UnicodeDecodeError) as e:
+        raise ExperimentError(f"{path} is not valid YAML: {e}") from None
     if isinstance(data, Mapping):
         data = data.get("experiments", [])
-    if not isinstance(data, list):
-        raise ExperimentError(f"{path}: expected a list of experiment entries (or experiments: [...])")
+    if not isinstance(data, list) or not all(isinstance(d, Mapping) for d in data):
+        raise ExperimentError(f"{path}: expected a list of experiment entries, each a mapping (or experiments: [...])")
     return [experiment_from_dict(d, default_id=f"{path.stem}-{i}") for i, d in enumerate(data)]
 
 

@@ -101,6 +101,8 @@ def prepare_run_dir(out: pathlib.Path, config: TrainConfig, resume: bool, force:
     """Refuse to mix runs: an existing directory with another config needs --force; --resume needs a run. Returns
     the directory's RunLock, taken before anything is written there (so a second process cannot --force its config
     over a running one's)."""
+    if out.exists() and not out.is_dir():
+        raise RunDirError(f"--out {out} is a file, not a run directory")
     cfg_file = out / CONFIG_FILE
     if cfg_file.is_file():
         existing = json.loads(cfg_file.read_text())

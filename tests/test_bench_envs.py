@@ -40,3 +40,9 @@ def test_bad_solver_cap_is_refused_before_any_compile(capsys):
     with pytest.raises(SystemExit):
         bench_envs.main(["--quick", "--solver-iterations", "4", "0"])
     assert "--solver-iterations" in capsys.readouterr().err
+
+
+def test_unknown_robot_is_refused_before_any_compile(capsys):
+    with pytest.raises(SystemExit):
+        bench_envs.main(["--quick", "--robots", "nosuchbot"])
+    assert "unknown environment 'nosuchbot'" in capsys.readouterr().err

@@ -225,6 +225,12 @@ def test_config_file_and_overrides(tmp_path):
     assert config_lib.load("ddpg", "hopper", str(j)).gamma == 0.9
     with pytest.raises(ConfigError, match="not found"):
         config_lib.load("ddpg", "hopper", str(tmp_path / "missing.yaml"))
+    binary = tmp_path / "binary.yaml"
+    binary.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        config_lib.load("ddpg", "hopper", str(binary))
+    with pytest.raises(ConfigError, match="--set actor_hidden"):
+        config_lib.load("ddpg", "hopper", overrides=["actor_hidden=[64,"])
 
 
 def test_checkpoint_round_trip_and_shape_mismatch(tmp_path):

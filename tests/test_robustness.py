@@ -224,6 +224,13 @@ def test_custom_yaml_and_validation():
             rb.parse_custom(bad)
 
 
+def test_bad_experiments_files_are_named(tmp_path):
+    for name, text in (("broken.yaml", "- robot: [hopper\n"), ("ints.yaml", "[1, 2]\n"), ("scalar.yaml", "3\n")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(rb.ExperimentError, match=name):
+            rb.load_experiments_file(tmp_path / name)
+
+
 def test_conditions_and_noop_warning():
     env = envs.make("hopper")
     with pytest.warns(UserWarning, match="stiffness scaling is a no-op for hopper"):

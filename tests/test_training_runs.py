@@ -387,6 +387,9 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         assert f"{flag} must be a finite number >= 0" in capsys.readouterr().err
     with pytest.raises(ValueError, match="checkpoint_minutes"):
         train_run(_pendulum_config(), tmp_path / "z", checkpoint_minutes=float("inf"))
+    (tmp_path / "afile").write_text("")
+    assert train_cli.main(["--env", "hopper", "--algo", "ddpg", "--quick", "--out", str(tmp_path / "afile")]) == 1
+    assert "is a file, not a run directory" in capsys.readouterr().err
     assert train_cli.main(["--env", "nosuchbot", "--algo", "ddpg", "--out", str(tmp_path / "n")]) == 2
     assert "unknown environment 'nosuchbot'" in capsys.readouterr().err
     # Gymnasium ids name the robot: the study's preset is used (it was dropped for 'hopper-v4')
