@@ -90,6 +90,9 @@ def main(argv=None) -> int:
     if args.episode_length is not None and args.episode_length < 1:
         print("error: --episode-length must be >= 1", file=sys.stderr)
         return 2
+    if args.out and pathlib.Path(args.out).is_dir():
+        print(f"error: --out {args.out} is a directory; name the JSON file to write", file=sys.stderr)
+        return 2
     import jax
     import numpy as np
 

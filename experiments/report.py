@@ -37,12 +37,19 @@ def run_summary(run: pathlib.Path) -> dict | None:
     """What one run directory says about itself (None if it has no metrics yet)."""
     if not (run / METRICS_FILE).is_file():
         return None
-    rows = read_rows(run / METRICS_FILE)
+    try:
+        rows = read_rows(run / METRICS_FILE)
+    except (ValueError, KeyError) as e:
+        raise SystemExit(f"{run / METRICS_FILE} is not a metrics file written by train.py: {e}") from None
+    if not rows:
+        return None
     out = {"rows": rows, "steps": max(r["step"] for r in rows), "final": None, "gym": None}
-    if (run / FINAL_EVAL_FILE).is_file():
-        out["final"] = json.loads((run / FINAL_EVAL_FILE).read_text())
-    if (run / "evaluation.json").is_file():
-        out["gym"] = json.loads((run / "evaluation.json").read_text())
+    for key, name in (("final", FINAL_EVAL_FILE), ("gym", "evaluation.json")):
+        if (run / name).is_file():
+            try:
+                out[key] = json.loads((run / name).read_text())
+            except ValueError as e:
+                raise SystemExit(f"{run / name} is not valid JSON: {e}") from None
     return out
 
 

@@ -151,8 +151,11 @@ def read_config(path: pathlib.Path) -> TrainConfig:
     if not file.is_file():
         raise ModelLoadError(f"{path} has no {CONFIG_FILE}: not a training run or shipped model directory")
     try:
-        return config_lib.from_dict(json.loads(file.read_text()))
-    except (json.JSONDecodeError, config_lib.ConfigError) as e:
+        data = json.loads(file.read_text())
+        if not isinstance(data, dict):
+            raise config_lib.ConfigError(f"expected a mapping of config fields, got a {type(data).__name__}")
+        return config_lib.from_dict(data)
+    except (json.JSONDecodeError, UnicodeDecodeError, config_lib.ConfigError) as e:
         raise ModelLoadError(f"{file} is not a valid training config: {e}") from None
 
 
@@ -164,10 +167,13 @@ def read_bounds(path: pathlib.Path, required: bool) -> dict[str, np.ndarray] | N
                 f"{path} is an FS-DDPG model but has no {BOUNDS_FILE}: the spiking actor's encoder needs the "
                 f"observation bounds (E11) it was trained with; copy the run's {BOUNDS_FILE} (export_models does)")
         return None
-    with np.load(file) as data:
-        if "s_min" not in data or "s_max" not in data:
-            raise ModelLoadError(f"{file} must hold arrays 's_min' and 's_max' (found {sorted(data.files)})")
-        return {k: np.asarray(data[k], np.float32) for k in data.files}
+    try:
+        with np.load(file) as data:
+            if "s_min" not in data or "s_max" not in data:
+                raise ModelLoadError(f"{file} must hold arrays 's_min' and 's_max' (found {sorted(data.files)})")
+            return {k: np.asarray(data[k], np.float32) for k in data.files}
+    except (OSError, EOFError, ValueError) as e:
+        raise ModelLoadError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
 
 
 def seed_dirs(path: pathlib.Path) -> list[tuple[int, pathlib.Path]]:
@@ -185,7 +191,10 @@ def seed_dirs(path: pathlib.Path) -> list[tuple[int, pathlib.Path]]:
 def _obs_action_sizes(config: TrainConfig) -> tuple[int, int]:
     import envs
 
-    env = envs.make(config.env, **config.env_options())
+    try:
+        env = envs.make(config.env, **config.env_options())
+    except ValueError as e:  # an unknown robot in config.json
+        raise ModelLoadError(f"config.json's env: {e}") from None
     return env.observation_size, env.action_size
 
 
@@ -211,8 +220,11 @@ def load_models(path: str | pathlib.Path) -> TrainedModels:
     if bounds is not None and bounds["s_min"].shape != (obs_size,):
         raise ModelLoadError(f"{path / BOUNDS_FILE}: bounds have shape {bounds['s_min'].shape}, but {config.env} "
                              f"observations have {obs_size} dimensions")
-    agent = make_agent(config, action_size,
-                       (bounds["s_min"], bounds["s_max"]) if config.algo == "fsddpg" else None)
+    try:
+        agent = make_agent(config, action_size,
+                           (bounds["s_min"], bounds["s_max"]) if config.algo == "fsddpg" else None)
+    except ValueError as e:  # NaN or swapped bounds
+        raise ModelLoadError(f"{path / BOUNDS_FILE}: {e}") from None
     like = _template(agent, obs_size)
     mismatch = (f"does not match config.json (algo={config.algo}, actor_hidden={list(config.actor_hidden)}, "
                 f"env={config.env})")
@@ -222,6 +234,8 @@ def load_models(path: str | pathlib.Path) -> TrainedModels:
             tree = restore_pytree(d, like)
         except CheckpointError as e:
             raise ModelLoadError(f"best model {d} {mismatch}: {e}") from None
+        except (OSError, ValueError) as e:  # an empty or partly written seed directory
+            raise ModelLoadError(f"best model {d} is not a readable checkpoint: {e}") from None
         # restore_pytree hands back the saved shapes even where they differ from the template: check them
         for (where, want), got in zip(jax.tree_util.tree_flatten_with_path(like)[0], jax.tree_util.tree_leaves(tree)):
             if np.shape(got) != np.shape(want):

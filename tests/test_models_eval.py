@@ -180,6 +180,29 @@ def test_load_errors(tmp_path, ddpg_run, fsddpg_run):
     with pytest.raises(ModelLoadError, match="does not match config.json"):
         load_models(wrong)
 
+    # broken files are named, not traced back from numpy, orbax or envs
+    def broken(name, src, edit):
+        d = tmp_path / name
+        shutil.copytree(src, d)
+        edit(d)
+        return d
+
+    cfg_of = lambda d: json.loads((d / "config.json").read_text())
+    cases = [
+        ("list_config", ddpg_run[0], lambda d: (d / "config.json").write_text("[1, 2]"), "expected a mapping"),
+        ("bad_env", ddpg_run[0], lambda d: (d / "config.json").write_text(json.dumps({**cfg_of(d), "env": "nosuchbot"})),
+         "unknown environment 'nosuchbot'"),
+        ("garbage_bounds", fsddpg_run[0], lambda d: (d / "bounds.npz").write_bytes(b"garbage"),
+         "not a readable bounds file"),
+        ("nan_bounds", fsddpg_run[0], lambda d: np.savez(d / "bounds.npz", s_min=np.full(4, np.nan), s_max=np.ones(4)),
+         "NaN or inf"),
+        ("empty_seed", ddpg_run[0], lambda d: [f.unlink() if f.is_file() else shutil.rmtree(f)
+                                               for f in (d / "best" / "seed_0").iterdir()], "not a readable checkpoint"),
+    ]
+    for name, src, edit, message in cases:
+        with pytest.raises(ModelLoadError, match=message):
+            load_models(broken(name, src, edit))
+
     bad_cfg = tmp_path / "bad_cfg"
     shutil.copytree(ddpg_run[0], bad_cfg)
     (bad_cfg / "config.json").write_text(json.dumps({"env": "inverted_pendulum", "bogus": 1}))
@@ -314,6 +337,12 @@ def test_report_and_encoder_entropy_refuse_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
         report_cli.main(["--runs", str(tmp_path / "missing")])
     assert "not a directory" in capsys.readouterr().err
+    (tmp_path / "ddpg-hopper").mkdir()
+    (tmp_path / "ddpg-hopper" / "metrics.csv").write_text("step,seed,eval_return_mean\n1000,0,abc\n")
+    with pytest.raises(SystemExit, match="is not a metrics file"):
+        report_cli.main(["--runs", str(tmp_path), "--figures", str(tmp_path / "figs")])
+    assert evaluate_cli.main([str(tmp_path), "--out", str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         entropy_cli.main(["--quick", "--n", "0"])
     assert "--n must be >= 1" in capsys.readouterr().err
