@@ -107,6 +107,10 @@ def main(argv=None) -> int:
         fig.savefig(figs / f"{robot}_learning_curves.png", dpi=120)
         plt.close(fig)
         print(f"wrote {figs / f'{robot}_learning_curves.png'}", file=sys.stderr)
+    if len(lines) == 2:
+        print(f"no runs under {root}: expected <algo>-<robot> directories with metrics.csv "
+              f"({', '.join(f'{a}-{r}' for r in args.robots for a in ALGOS)})", file=sys.stderr)
+        return 1
     print("\n".join(lines))
     return 0
 

@@ -337,6 +337,8 @@ def test_report_and_encoder_entropy_refuse_bad_input(tmp_path, capsys):
     with pytest.raises(SystemExit):
         report_cli.main(["--runs", str(tmp_path / "missing")])
     assert "not a directory" in capsys.readouterr().err
+    assert report_cli.main(["--runs", str(tmp_path)]) == 1  # no runs there
+    assert "no runs under" in capsys.readouterr().err
     (tmp_path / "ddpg-hopper").mkdir()
     (tmp_path / "ddpg-hopper" / "metrics.csv").write_text("step,seed,eval_return_mean\n1000,0,abc\n")
     with pytest.raises(SystemExit, match="is not a metrics file"):
