@@ -280,8 +280,8 @@ def parse_overrides(pairs: list[str]) -> dict[str, Any]:
         try:
             out[key.strip()] = yaml.safe_load(raw)
         except yaml.YAMLError as e:
-            raise ConfigError(f"--set {key.strip()}: {raw!r} is not a YAML value ({e.problem if hasattr(e, 'problem') else e})"
-                              ) from None
+            problem = getattr(e, "problem", None) or e
+            raise ConfigError(f"--set {key.strip()}: {raw!r} is not a YAML value ({problem})") from None
     return out
 
 

@@ -190,14 +190,16 @@ def test_load_errors(tmp_path, ddpg_run, fsddpg_run):
     cfg_of = lambda d: json.loads((d / "config.json").read_text())
     cases = [
         ("list_config", ddpg_run[0], lambda d: (d / "config.json").write_text("[1, 2]"), "expected a mapping"),
-        ("bad_env", ddpg_run[0], lambda d: (d / "config.json").write_text(json.dumps({**cfg_of(d), "env": "nosuchbot"})),
+        ("bad_env", ddpg_run[0],
+         lambda d: (d / "config.json").write_text(json.dumps({**cfg_of(d), "env": "nosuchbot"})),
          "unknown environment 'nosuchbot'"),
         ("garbage_bounds", fsddpg_run[0], lambda d: (d / "bounds.npz").write_bytes(b"garbage"),
          "not a readable bounds file"),
-        ("nan_bounds", fsddpg_run[0], lambda d: np.savez(d / "bounds.npz", s_min=np.full(4, np.nan), s_max=np.ones(4)),
-         "NaN or inf"),
-        ("empty_seed", ddpg_run[0], lambda d: [f.unlink() if f.is_file() else shutil.rmtree(f)
-                                               for f in (d / "best" / "seed_0").iterdir()], "not a readable checkpoint"),
+        ("nan_bounds", fsddpg_run[0],
+         lambda d: np.savez(d / "bounds.npz", s_min=np.full(4, np.nan), s_max=np.ones(4)), "NaN or inf"),
+        ("empty_seed", ddpg_run[0],
+         lambda d: [f.unlink() if f.is_file() else shutil.rmtree(f) for f in (d / "best" / "seed_0").iterdir()],
+         "not a readable checkpoint"),
     ]
     for name, src, edit, message in cases:
         with pytest.raises(ModelLoadError, match=message):
