@@ -113,10 +113,11 @@ def torso_mass_grid(env, variants: int):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("--robots", nargs="+", default=["hopper", "halfcheetah"])
-    parser.add_argument("--batches", nargs="+", type=int, default=[1, 16, 1024, 4096, 16384])
-    parser.add_argument("--steps", type=int, default=1000, help="control steps per timed call")
-    parser.add_argument("--variants", type=int, default=64, help="physics variants in the grid runs")
-    parser.add_argument("--gym-steps", type=int, default=5000)
+    parser.add_argument("--batches", nargs="+", type=int, default=None,
+                        help="batch sizes (default 1 16 1024 4096 16384; --quick: 16)")
+    parser.add_argument("--steps", type=int, default=None, help="control steps per timed call (default 1000; quick 20)")
+    parser.add_argument("--variants", type=int, default=None, help="physics variants in the grid runs (64; quick 4)")
+    parser.add_argument("--gym-steps", type=int, default=None, help="Gymnasium steps timed (default 5000; quick 500)")
     parser.add_argument("--no-variants", action="store_true", help="skip the physics-variant runs")
     parser.add_argument("--compile-threads", type=int, default=min(16, os.cpu_count() or 1),
                         help="programs compiled at once (default: the CPU count, at most 16)")
@@ -124,8 +125,10 @@ def main(argv=None):
                         help="MuJoCo solver iteration caps, one set of rows each (default: training's)")
     parser.add_argument("--quick", action="store_true", help="CPU smoke run: small batches and steps")
     args = parser.parse_args(argv)
-    if args.quick:
-        args.batches, args.steps, args.variants, args.gym_steps = [16], 20, 4, 500
+    for name, quick, full in (("batches", [16], [1, 16, 1024, 4096, 16384]), ("steps", 20, 1000), ("variants", 4, 64),
+                              ("gym_steps", 500, 5000)):  # --quick's sizes where not given
+        if getattr(args, name) is None:
+            setattr(args, name, quick if args.quick else full)
     bad = [b for b in args.batches if b < 1] + ([args.variants] if args.variants < 1 else [])
     bad += [c for c in args.solver_iterations if c < 1]
     if bad or args.steps < 1 or args.compile_threads < 1 or args.gym_steps < 1:

@@ -83,13 +83,16 @@ def main(argv=None):
     p.add_argument("--neuron-kernels", nargs="+", choices=("scan", "pallas"), default=None,
                    help="FS-DDPG's neuron kernels to time side by side (default: train.py's, Pallas on a GPU)")
     p.add_argument("--seeds", type=int, default=None, help="seeds vmapped (default 5; --quick: 2)")
-    p.add_argument("--chunk-steps", type=int, default=4000, help="env steps per seed in one timed chunk")
-    p.add_argument("--chunks", type=int, default=2)
+    p.add_argument("--chunk-steps", type=int, default=None,
+                   help="env steps per seed in one timed chunk (default 4000; --quick: 400)")
+    p.add_argument("--chunks", type=int, default=None, help="timed chunks (default 2; --quick: 1)")
     p.add_argument("--set", action="append", default=[], help="config override key=value")
     p.add_argument("--quick", action="store_true")
     p.add_argument("--json", default=None, metavar="PATH",
                    help="also append each row to PATH as one JSON object per line (for scripts that pick a layout)")
     args = p.parse_args(argv)
+    quick_or = lambda value, quick, full: value if value is not None else (quick if args.quick else full)
+    args.chunk_steps, args.chunks = quick_or(args.chunk_steps, 400, 4000), quick_or(args.chunks, 1, 2)
     if args.chunks < 1 or args.chunk_steps < 1:
         p.error("--chunks and --chunk-steps must be >= 1")
 
@@ -98,7 +101,6 @@ def main(argv=None):
     extra = list(args.set)
     if args.quick:
         extra += ["actor_hidden=[32,32]", "critic_hidden=[32,32]", "critic_state_hidden=32", "t_sim=8", "scan_unroll=1"]
-        args.chunk_steps, args.chunks = 400, 1
     if args.seeds is None:
         args.seeds = 2 if args.quick else 5
     dev = jax.devices()[0]
