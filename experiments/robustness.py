@@ -242,10 +242,8 @@ if __name__ == "__main__":
 
     try:
         r = main()
-    except CpuBatchLimitError as e:  # a grid condition larger than the CPU can step at once (envs/cpu_batch.py)
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
-    except (ExperimentError, ModelLoadError) as e:  # a bad experiment entry or --models: the message names it
+    # a grid condition larger than the CPU can step at once (envs/cpu_batch.py), a bad experiment entry or --models
+    except (CpuBatchLimitError, ExperimentError, ModelLoadError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
     sys.exit(r if isinstance(r, int) else 0)

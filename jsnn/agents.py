@@ -29,6 +29,18 @@ Params = Any
 _ATANH_CLIP = 1.0 - 1e-6
 
 
+def check_bounds(s_min, s_max) -> None:
+    """E11 bounds: two finite [d] arrays with s_min <= s_max, else a ValueError naming the problem."""
+    s_min, s_max = np.asarray(s_min, np.float32), np.asarray(s_max, np.float32)
+    if s_min.shape != s_max.shape or s_min.ndim != 1:
+        raise ValueError(f"bounds must be two [d] arrays, got shapes {s_min.shape} and {s_max.shape}")
+    if not (np.all(np.isfinite(s_min)) and np.all(np.isfinite(s_max))):
+        raise ValueError("bounds contain NaN or inf")
+    if np.any(s_min > s_max):
+        raise ValueError(f"bounds have s_min > s_max at observation indices {np.flatnonzero(s_min > s_max).tolist()}"
+                         " (swapped min and max?)")
+
+
 @dataclasses.dataclass(frozen=True)
 class Agent:
     """Networks plus the glue between environment, replay and critic. Holds no parameters.
@@ -130,14 +142,8 @@ def make_agent(config: TrainConfig, action_size: int, bounds: tuple[Any, Any] | 
         )
     if bounds is None:
         raise ValueError("FS-DDPG needs observation bounds (E11): pass bounds=(s_min, s_max) from a DDPG run")
+    check_bounds(*bounds)
     s_min, s_max = (jnp.asarray(np.asarray(b, np.float32)) for b in bounds)
-    if s_min.shape != s_max.shape or s_min.ndim != 1:
-        raise ValueError(f"bounds must be two [d] arrays, got shapes {s_min.shape} and {s_max.shape}")
-    if not (np.all(np.isfinite(s_min)) and np.all(np.isfinite(s_max))):
-        raise ValueError("bounds contain NaN or inf")
-    if np.any(np.asarray(s_min) > np.asarray(s_max)):
-        bad = np.flatnonzero(np.asarray(s_min) > np.asarray(s_max)).tolist()
-        raise ValueError(f"bounds have s_min > s_max at observation indices {bad} (swapped min and max?)")
     lif = LIFParameters(beta=config.surrogate_beta, surrogate=config.surrogate, detach_reset=config.detach_reset)
     encoder = EncoderParameters(t_sim=config.t_sim, rescale=config.encoder_rescale)
     unroll = True if config.scan_unroll == 0 else config.scan_unroll

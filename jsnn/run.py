@@ -29,7 +29,7 @@ import numpy as np
 
 from jsnn import config as config_lib
 from jsnn import sharding
-from jsnn.agents import make_agent
+from jsnn.agents import check_bounds, make_agent
 from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
@@ -66,20 +66,16 @@ def load_bounds(path: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
             f" --bounds runs/ddpg-<env>")
     try:
         with np.load(file) as data:
-            if "s_min" not in data or "s_max" not in data:
-                raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
-            s_min, s_max = np.asarray(data["s_min"], np.float32), np.asarray(data["s_max"], np.float32)
+            arrays = {k: np.asarray(data[k], np.float32) for k in data.files}
     except (OSError, EOFError, ValueError) as e:
-        if isinstance(e, ValueError) and "must hold" in str(e):
-            raise
         raise ValueError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
-    if s_min.ndim != 1 or s_min.shape != s_max.shape:
-        raise ValueError(f"{file}: s_min and s_max must be two [d] arrays, got shapes {s_min.shape}, {s_max.shape}")
-    if not (np.all(np.isfinite(s_min)) and np.all(np.isfinite(s_max))):
-        raise ValueError(f"{file}: the bounds contain NaN or inf")
-    if np.any(s_min > s_max):
-        raise ValueError(f"{file}: s_min > s_max at observation indices {np.flatnonzero(s_min > s_max).tolist()}")
-    return s_min, s_max
+    if "s_min" not in arrays or "s_max" not in arrays:
+        raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
+    try:
+        check_bounds(arrays["s_min"], arrays["s_max"])
+    except ValueError as e:
+        raise ValueError(f"{file}: {e}") from None
+    return arrays["s_min"], arrays["s_max"]
 
 
 def save_bounds(path: pathlib.Path, **arrays) -> None:
