@@ -159,6 +159,19 @@ def read_config(path: pathlib.Path) -> TrainConfig:
         raise ModelLoadError(f"{file} is not a valid training config: {e}") from None
 
 
+def read_bounds_file(file: pathlib.Path) -> dict[str, np.ndarray]:
+    """Every array of a bounds.npz (s_min, s_max of E11 and whatever else it holds), as float32; ValueError naming
+    the file when it is unreadable or lacks s_min or s_max. Values are checked by jsnn.agents.check_bounds."""
+    try:
+        with np.load(file) as data:
+            arrays = {k: np.asarray(data[k], np.float32) for k in data.files}
+    except (OSError, EOFError, ValueError) as e:
+        raise ValueError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
+    if "s_min" not in arrays or "s_max" not in arrays:
+        raise ValueError(f"{file} must hold arrays 's_min' and 's_max' (found {sorted(arrays)})")
+    return arrays
+
+
 def read_bounds(path: pathlib.Path, required: bool) -> dict[str, np.ndarray] | None:
     file = path / BOUNDS_FILE
     if not file.is_file():
@@ -168,12 +181,9 @@ def read_bounds(path: pathlib.Path, required: bool) -> dict[str, np.ndarray] | N
                 f"observation bounds (E11) it was trained with; copy the run's {BOUNDS_FILE} (export_models does)")
         return None
     try:
-        with np.load(file) as data:
-            if "s_min" not in data or "s_max" not in data:
-                raise ModelLoadError(f"{file} must hold arrays 's_min' and 's_max' (found {sorted(data.files)})")
-            return {k: np.asarray(data[k], np.float32) for k in data.files}
-    except (OSError, EOFError, ValueError) as e:
-        raise ModelLoadError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
+        return read_bounds_file(file)
+    except ValueError as e:
+        raise ModelLoadError(str(e)) from None
 
 
 def seed_dirs(path: pathlib.Path) -> list[tuple[int, pathlib.Path]]:

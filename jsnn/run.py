@@ -33,7 +33,7 @@ from jsnn.agents import check_bounds, make_agent
 from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
-from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, MERGE_FILE, METRICS_FILE
+from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, MERGE_FILE, METRICS_FILE, read_bounds_file
 from jsnn.train import make_train, with_matmul_precision
 
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
@@ -64,13 +64,7 @@ def load_bounds(path: str | pathlib.Path) -> tuple[np.ndarray, np.ndarray]:
             f"no observation bounds at {file}. FS-DDPG's encoder needs the bounds of E11 from a trained DDPG run:"
             f" run `python experiments/train.py --env <env> --algo ddpg --out runs/ddpg-<env>` first and pass"
             f" --bounds runs/ddpg-<env>")
-    try:
-        with np.load(file) as data:
-            arrays = {k: np.asarray(data[k], np.float32) for k in data.files}
-    except (OSError, EOFError, ValueError) as e:
-        raise ValueError(f"{file} is not a readable bounds file (an .npz with 's_min' and 's_max'): {e}") from None
-    if "s_min" not in arrays or "s_max" not in arrays:
-        raise ValueError(f"{file} must hold arrays 's_min' and 's_max'")
+    arrays = read_bounds_file(file)
     try:
         check_bounds(arrays["s_min"], arrays["s_max"])
     except ValueError as e:
