@@ -78,20 +78,6 @@ def test_none_and_grid_vmap_without_recompile():
         assert f._cache_size() == 1
 
 
-def test_noise_leaves_simulator_state_untouched():
-    env = envs.make("hopper")
-    qpos, qvel = env.sample_initial_state(jax.random.PRNGKey(0))
-    data = env.mjx_model  # noise never sees the simulator: only obs go in
-    obs = jnp.concatenate([qpos[1:], qvel])
-    before = (np.asarray(qpos).copy(), np.asarray(qvel).copy())
-    noisy = apply_sensor_noise(jax.random.PRNGKey(1), obs, SensorNoise.impulse([0, 1], 100.0, 1.0, 11),
-                               np.ones(11))
-    assert not np.allclose(noisy, obs)
-    np.testing.assert_array_equal(np.asarray(qpos), before[0])
-    np.testing.assert_array_equal(np.asarray(qvel), before[1])
-    del data
-
-
 def test_noise_constructor_errors():
     with pytest.raises(ValueError, match="out of range"):
         SensorNoise.awgn([11], 1.0, 11)

@@ -158,3 +158,32 @@ def test_halfcheetah_heavy_torso_at_the_grids_solver_caps_matches_mujoco():
     rew_err = _rel_err(np.asarray(out["reward"][0]), ref["reward"]).max()
     print(f"halfcheetah torso x10 at caps {env.solver_iterations}/{env.ls_iterations}: obs {obs_err:.2e} reward {rew_err:.2e}")
     assert obs_err < TOL and rew_err < TOL
+
+
+def test_hopper_healthy_rule_matches_gymnasium_on_boundary_states():
+    """Hopper-v4's termination (SPEC section 5): every boundary of is_healthy (z, angle, the +-100 state range, NaN)
+    against Gymnasium's own is_healthy on the same states; the parity rollouts above only end through the angle."""
+    import types
+
+    import gymnasium as gym
+    import jax.numpy as jnp
+
+    from envs.robots import healthy_hopper
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = gym.make("Hopper-v4").unwrapped
+    ref.reset(seed=0)
+    cases = [("qpos", i, v) for i, v in [(1, 0.7), (1, 0.70001), (1, 150.0), (2, 0.2), (2, -0.2), (2, 0.19999),
+                                         (0, 500.0), (3, 100.0), (3, -99.9), (5, np.nan)]]
+    cases += [("qvel", i, v) for i, v in [(0, 100.0), (5, -100.0), (5, 99.99), (0, -500.0), (0, np.nan)]]
+    got, want = [], []
+    for field, i, value in cases:
+        qpos, qvel = ref.init_qpos.copy(), ref.init_qvel.copy()
+        (qpos if field == "qpos" else qvel)[i] = value
+        ref.data.qpos[:], ref.data.qvel[:] = qpos, qvel  # set_state would run mj_forward on a NaN state
+        want.append(bool(ref.is_healthy))
+        state = types.SimpleNamespace(qpos=jnp.asarray(qpos, jnp.float32), qvel=jnp.asarray(qvel, jnp.float32))
+        got.append(bool(healthy_hopper(state)))
+    assert got == want, [(c, g, w) for c, g, w in zip(cases, got, want) if g != w]
+    assert want.count(False) >= 8  # the cases do cross the boundaries

@@ -335,3 +335,54 @@ def test_magnitudes_cache_is_reused_only_for_the_same_models_and_rollouts(tmp_pa
     rb.load_or_compute_magnitudes(tmp_path, "hopper", capped, retrained, episodes=5, log=lambda *_: None)
     assert calls == [15, 15, 5, 5]
     assert json.loads(rb.magnitudes_path(tmp_path, "hopper").read_text())["solver"] == [8, 8]
+
+
+def test_impulse_draws_e21_and_the_simulator_keeps_the_true_state():
+    """The grid program's impulse noise (E21) against a NumPy transcription on the episode keys' draws, fresh per
+    step and per episode, on the listed index only; and noise acts on what the policy sees, never on the simulator:
+    a policy blind to its input runs the same true trajectories and returns under every condition (SPEC section 6)."""
+    env = envs.make(ROBOT)
+    d, n_act = env.observation_size, env.action_size
+
+    class Linear:  # sees its input
+        spiking = False
+
+        def act(self, params, obs):
+            return (jnp.tanh(obs @ params["w"]),)
+
+    class Blind:  # ignores it
+        spiking = False
+
+        def act(self, params, obs):
+            return (jnp.tanh(jnp.zeros((obs.shape[0], n_act)) + params["b"]),)
+
+    agents = [rb.EvalAgent("linear", Linear(), {"w": 0.3 * jax.random.normal(jax.random.PRNGKey(0), (1, d, n_act))},
+                           (0,)),
+              rb.EvalAgent("blind", Blind(), {"b": jnp.full((1, n_act), 0.2)}, (0,))]
+    steps, episodes, index = 10, 2, 1
+    exp = rb.Experiment("imp", ROBOT, "impulse", (index,), c=(10.0, 1000.0), p=(0.5,), episode_length=steps,
+                        episodes=episodes)
+    conditions = rb.build_conditions(exp, env)
+    M = np.array([0.5, 2.0, 0.3, 1.0], np.float32)
+    res = rb.evaluate_grid(env, agents, conditions, M, episodes=episodes, episode_length=steps, seed=SEED, trace=True)
+    keys = rb.episode_keys(SEED, len(conditions), episodes)
+    true, seen = (np.asarray(res.trace["linear"][k], np.float64)[:, 0] for k in ("true_obs", "seen_obs"))  # [T,G,E,d]
+    hits = 0
+    for g, cond in enumerate(conditions):
+        for e in range(episodes):
+            k_obs = jax.random.split(keys[g, e])[1]
+            for t in range(steps):
+                u = np.asarray(jax.random.uniform(jax.random.split(jax.random.fold_in(k_obs, t))[1], (d,)))
+                want = true[t, g, e].copy()
+                if not cond.unperturbed and u[index] < cond.p:
+                    want[index] = np.sign(want[index]) * cond.c * M[index]
+                    hits += 1
+                np.testing.assert_allclose(seen[t, g, e], want, rtol=1e-6, atol=1e-6)
+    assert 0 < hits < 2 * episodes * steps  # both outcomes of the p = 0.5 draw occur
+    impulses = seen[:, 1, :, index] != true[:, 1, :, index]
+    assert not np.array_equal(impulses[:, 0], impulses[:, 1])  # episodes draw afresh
+    blind = np.asarray(res.trace["blind"]["true_obs"])[:, 0]
+    for g in range(1, len(conditions)):
+        np.testing.assert_array_equal(blind[:, g], blind[:, 0])
+        np.testing.assert_array_equal(res.returns["blind"][:, g], res.returns["blind"][:, 0])
+    assert not np.allclose(true[:, 2], true[:, 0])  # a policy that sees the noise moves the simulator differently
