@@ -331,6 +331,7 @@ class Report:
 
     def save(self):
         if self.out:
+            pathlib.Path(self.out).parent.mkdir(parents=True, exist_ok=True)
             pathlib.Path(self.out).write_text("\n".join(self.lines) + "\n")
 
 
