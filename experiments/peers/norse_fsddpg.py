@@ -15,7 +15,8 @@ Networks (SPEC section 3), T = `t_sim` steps per presentation, every presentatio
            temporal action content, concat -> Linear(512 + n_act, 512) -> LIFCell -> Linear(512, 1) -> LICell;
            Q = mean_t V_t (E14)
 LIF cells: LIFParameters(tau_syn_inv 200, tau_mem_inv 100, v_leak 0, v_th 1, v_reset 0, method="super",
-alpha=100) (SuperSpike, beta 100), dt 0.001.
+alpha=100) (SuperSpike, beta 100, as the study configured it), dt 0.001. Norse 1.1's SuperSpike backward ignores
+alpha (it divides by (|x| + 1)^2, i.e. beta 1: tests/test_norse_parity.py); the cost per step is the same.
 
 Norse 1.1's feed-forward LIF step adds the new input to the synaptic current *before* integrating (SPEC's E5
 comes last); that shifts the input by one step but does the same work per step, so it does not change the
