@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import pathlib
 
+import numpy as np
+
 from scripts import load_script
 
 collapse_rate = load_script("experiments/diagnose/collapse_rate.py")
@@ -95,3 +97,20 @@ def test_solver_caps_reports_points_that_stop_short(capsys):
     solver_caps = load_script("experiments/diagnose/solver_caps.py")
     assert solver_caps.main(["--robots", "hopper", "--unperturbed", "--starts", "1", "--steps", "30", "--caps", "4"]) == 0
     assert "hopper unperturbed, cap 4/8: 0 of 1 points stop short (30 steps each)" in capsys.readouterr().out
+
+
+def test_surrogate_width_rows_and_what_beta_can_change():
+    """experiments/diagnose/surrogate_width.py (RESULTS.md, "Norse 1.1's surrogate"): one row per (gain, beta,
+    layer); beta acts on the backward pass only (same spike rates), and the wider surrogate of beta 1 has at least
+    the window of beta 100 in every spiking layer."""
+    surrogate_width = load_script("experiments/diagnose/surrogate_width.py")
+    rows = surrogate_width.measure("hopper", [3.0], [100.0, 1.0], batch=4, tiny=True)
+    by = {(r["beta"], r["layer"]): r for r in rows}
+    layers = sorted({r["layer"] for r in rows})
+    assert len(rows) == 2 * len(layers) and len(layers) >= 7
+    spiking = [name for name in layers if by[(1.0, name)]["rate"] is not None]
+    assert len(spiking) >= 5
+    for name in spiking:
+        assert by[(1.0, name)]["rate"] == by[(100.0, name)]["rate"]
+        assert by[(1.0, name)]["window"] >= by[(100.0, name)]["window"]
+    assert all(np.isfinite(r["grad_norm"]) for r in rows)
