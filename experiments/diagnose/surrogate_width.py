@@ -44,6 +44,7 @@ def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool =
     from jsnn.agents import make_agent
     from jsnn.losses import actor_loss, critic_loss
     from jsnn.models import resolve_model_path
+    from jsnn.replay import Transition
     from jsnn.run import load_bounds
 
     env = envs.make(env_name)
@@ -63,8 +64,9 @@ def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool =
                 rep, actor_diag = agent.act_with_diagnostics(actor, obs)
                 _, critic_diag = agent.q_with_diagnostics(critic, obs, rep)
                 g_actor = jax.grad(lambda a: actor_loss(a, agent, critic, obs)[0])(actor)
-                pairs = type("Batch", (), {"obs": obs, "action": rep})  # critic_loss reads obs and action only
-                g_critic = jax.grad(lambda c: critic_loss(c, agent, pairs, jnp.zeros(batch))[0])(critic)
+                zeros = jnp.zeros(batch)
+                pairs = Transition(obs=obs, action=rep, reward=zeros, next_obs=obs, terminated=zeros)
+                g_critic = jax.grad(lambda c: critic_loss(c, agent, pairs, zeros)[0])(critic)
                 return {**actor_diag, **critic_diag}, g_actor, g_critic
 
             diag, g_actor, g_critic = gradients(actor, critic)
