@@ -212,12 +212,13 @@ def seeds_state(cfg, seeds: int, replay_rows: int, vmapped: bool = True):
 
 
 def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int, precision: str | None = None,
-                     with_hlo: bool = False, vmapped: bool = True):
+                     with_hlo: bool = False, vmapped: bool = True, trace_dir: str | None = None):
     """ms per update (all seeds together) inside one jitted lax.scan of `scan` updates, vmapped over seeds (1
     included, as training runs it; `vmapped=False`: one seed without the seed axis, see `seeds_state`).
     Every seed starts from the same parameters (the work per update does not depend on their values) and
     samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite (and the
-    optimised HLO text under "hlo" if `with_hlo`)."""
+    optimised HLO text under "hlo" if `with_hlo`). With `trace_dir`, one more call runs under
+    `jax.profiler.trace(trace_dir)` after the timed ones."""
     import jax
     import numpy as np
 
@@ -244,6 +245,10 @@ def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int,
         state, loss = compiled(state, call_keys[2 + i])
         jax.block_until_ready(loss)
         samples.append(time.perf_counter() - t0)
+    if trace_dir is not None:
+        with jax.profiler.trace(trace_dir):
+            state, loss = compiled(state, call_keys[-1])
+            jax.block_until_ready(loss)
     return {"ms": 1e3 * statistics.median(samples) / scan, "compile_s": compile_s,
             "finite": bool(np.all(np.isfinite(np.asarray(loss)))), "seeds": seeds, "precision": precision or "default",
             **({"hlo": compiled.as_text()} if with_hlo else {})}

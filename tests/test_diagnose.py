@@ -114,3 +114,16 @@ def test_surrogate_width_rows_and_what_beta_can_change():
         assert by[(1.0, name)]["rate"] == by[(100.0, name)]["rate"]
         assert by[(1.0, name)]["window"] >= by[(100.0, name)]["window"]
     assert all(np.isfinite(r["grad_norm"]) for r in rows)
+
+
+def test_kernel_probe_traces_the_update_without_seed_axis(tmp_path, capsys):
+    """experiments/diagnose/kernel_probe.py --no-vmap --trace-out (the 790-ms update of BENCHMARKS.md, session 35):
+    the row is timed, one more call is profiled into DIR/<row>, and the trace's threads are summarised."""
+    kernel_probe = load_script("experiments/diagnose/kernel_probe.py")
+    assert kernel_probe.main(["--quick", "--kernels", "scan", "--seeds", "1", "--no-vmap", "--scan", "2",
+                              "--repeats", "1", "--trace-out", str(tmp_path), "--top", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "| scan | sequential | default | 1 (no vmap) |" in out
+    assert "trace of scan-sequential-default-1seeds-novmap, one call of 2 updates" in out
+    assert list((tmp_path / "scan-sequential-default-1seeds-novmap").glob("plugins/profile/*/*.trace.json.gz"))
+    assert "| name | total ms | count | mean us |" in out
