@@ -35,8 +35,17 @@ if [[ -d .xla-cache ]]; then cp -rn .xla-cache/. runs/xla-cache/; fi
 # outside timeout's process group, so that what the command printed before a timeout still comes back; a filter
 # inside the command (`cmd | grep -v ...`) is killed with it and loses its buffer (session 21). JSNN_LOG_DROP=''
 # keeps every line.
+# JSNN_JOB_SECONDS is capped at the tool's limit (JSNN_TOOL_LIMIT, 600 s) minus 40 s: the kill's 15 s and the packing
+# (session 35: 570 s left nothing to bring back)
+limit=${JSNN_TOOL_LIMIT:-600}
+job_seconds=${JSNN_JOB_SECONDS:-560}
+if (( job_seconds > limit - 40 )); then
+  echo "JSNN_JOB_SECONDS=$job_seconds leaves no time to pack within ${limit} s: using $((limit - 40))" \
+    | tee -a "$out/log.txt"
+  job_seconds=$((limit - 40))
+fi
 drop=${JSNN_LOG_DROP-"compiler attribute 'settotalmass' is deprecated|cuda_timer\.cc:[0-9]+\] Delay kernel timed out"}
-timeout -k 15 "${JSNN_JOB_SECONDS:-560}" "$@" 2>&1 \
+timeout -k 15 "$job_seconds" "$@" 2>&1 \
   | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
