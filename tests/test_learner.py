@@ -3,6 +3,7 @@ statistics, E15 targets (truncation vs termination), E18 Polyak averaging, and c
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from flax import struct
@@ -465,3 +466,16 @@ def test_learning_draws_no_key_of_the_next_vector_step(monkeypatch):
 def test_fsddpg_refuses_bad_bounds_by_name(bounds, message):
     with pytest.raises(ValueError, match=message):
         make_agent(_tiny_config("fsddpg"), 1, bounds)
+
+
+@pytest.mark.parametrize("overlay", ["fast.yaml", "norse11_surrogate.yaml"])
+def test_overlay_configs_validate_on_every_preset(overlay):
+    """experiments/configs' overlays (for --config) load on top of each (algo, env) preset and validate; the
+    Norse 1.1 overlay changes only the surrogate's beta (to 1, what Norse 1.1's SuperSpike computes)."""
+    path = config_lib.CONFIG_DIR / overlay
+    for algo, env in [("ddpg", "hopper"), ("fsddpg", "hopper"), ("ddpg", "halfcheetah"), ("fsddpg", "halfcheetah")]:
+        base, cfg = config_lib.load(algo, env), config_lib.load(algo, env, str(path))
+        changed = {f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(base, f.name)}
+        assert changed and changed <= set(config_lib.read_file(path))
+        if overlay == "norse11_surrogate.yaml":
+            assert changed == {"surrogate_beta"} and cfg.surrogate_beta == 1.0
