@@ -218,7 +218,7 @@ def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int,
     Every seed starts from the same parameters (the work per update does not depend on their values) and
     samples its own batches. Returns a dict with ms, compile_s and whether the last loss is finite (and the
     optimised HLO text under "hlo" if `with_hlo`). With `trace_dir`, one more call runs under
-    `jax.profiler.trace(trace_dir)` after the timed ones."""
+    `jax.profiler.trace(trace_dir)` after the timed ones ("trace_error": None, or why the trace failed)."""
     import jax
     import numpy as np
 
@@ -245,13 +245,18 @@ def time_jsnn_update(cfg, seeds: int, scan: int, repeats: int, replay_rows: int,
         state, loss = compiled(state, call_keys[2 + i])
         jax.block_until_ready(loss)
         samples.append(time.perf_counter() - t0)
+    trace_error = None
     if trace_dir is not None:
-        with jax.profiler.trace(trace_dir):
-            state, loss = compiled(state, call_keys[-1])
-            jax.block_until_ready(loss)
+        try:
+            with jax.profiler.trace(trace_dir):
+                state, loss = compiled(state, call_keys[-1])
+                jax.block_until_ready(loss)
+        except Exception as e:  # noqa: BLE001 - the timing above stands without its trace
+            trace_error = f"{type(e).__name__}: {str(e)[:300]}"
     return {"ms": 1e3 * statistics.median(samples) / scan, "compile_s": compile_s,
             "finite": bool(np.all(np.isfinite(np.asarray(loss)))), "seeds": seeds, "precision": precision or "default",
-            **({"hlo": compiled.as_text()} if with_hlo else {})}
+            **({"hlo": compiled.as_text()} if with_hlo else {}),
+            **({"trace_error": trace_error} if trace_dir is not None else {})}
 
 
 def xla_update_flops(cfg, replay_rows: int = 1000) -> dict[str, float | None]:

@@ -35,14 +35,18 @@ if [[ -d .xla-cache ]]; then cp -rn .xla-cache/. runs/xla-cache/; fi
 # outside timeout's process group, so that what the command printed before a timeout still comes back; a filter
 # inside the command (`cmd | grep -v ...`) is killed with it and loses its buffer (session 21). JSNN_LOG_DROP=''
 # keeps every line.
-# JSNN_JOB_SECONDS is capped at the tool's limit (JSNN_TOOL_LIMIT, 600 s) minus 40 s: the kill's 15 s and the packing
-# (session 35: 570 s left nothing to bring back)
+# JSNN_JOB_SECONDS is capped at the tool's limit (JSNN_TOOL_LIMIT, 600 s) minus 40 s for the kill's 15 s and the
+# packing, minus the seconds this script has already spent (the wheel install): session 35's 570 s brought nothing back
 limit=${JSNN_TOOL_LIMIT:-600}
 job_seconds=${JSNN_JOB_SECONDS:-560}
-if (( job_seconds > limit - 40 )); then
-  echo "JSNN_JOB_SECONDS=$job_seconds leaves no time to pack within ${limit} s: using $((limit - 40))" \
-    | tee -a "$out/log.txt"
-  job_seconds=$((limit - 40))
+if [[ ! $job_seconds =~ ^[0-9]+$ || ! $limit =~ ^[0-9]+$ ]]; then
+  echo "JSNN_JOB_SECONDS ($job_seconds) and JSNN_TOOL_LIMIT ($limit) must be whole seconds" | tee -a "$out/log.txt"
+  exit 2
+fi
+cap=$((limit - 40 - SECONDS))
+if (( job_seconds > cap )); then
+  echo "JSNN_JOB_SECONDS=$job_seconds leaves no time to pack within ${limit} s: using $cap" | tee -a "$out/log.txt"
+  job_seconds=$cap
 fi
 drop=${JSNN_LOG_DROP-"compiler attribute 'settotalmass' is deprecated|cuda_timer\.cc:[0-9]+\] Delay kernel timed out"}
 timeout -k 15 "$job_seconds" "$@" 2>&1 \

@@ -127,3 +127,14 @@ def test_kernel_probe_traces_the_update_without_seed_axis(tmp_path, capsys):
     assert "trace of scan-sequential-default-1seeds-novmap, one call of 2 updates" in out
     assert list((tmp_path / "scan-sequential-default-1seeds-novmap").glob("plugins/profile/*/*.trace.json.gz"))
     assert "| name | total ms | count | mean us |" in out
+
+
+def test_surrogate_width_initial_saturation_rows():
+    """surrogate_width.py's second table: one row per gain with a saturation in [0, 1] and a mean |a| in (0, 1)
+    per seed; a fresh actor's actions are not at the bounds (RESULTS.md: FS-DDPG's saturation is learned)."""
+    surrogate_width = load_script("experiments/diagnose/surrogate_width.py")
+    rows = surrogate_width.initial_saturation("hopper", [1.0, 3.0], seeds=2, batch=8, tiny=True)
+    assert [r["gain"] for r in rows] == [1.0, 3.0]
+    for r in rows:
+        assert len(r["saturation"]) == len(r["mean_abs"]) == 2
+        assert all(0.0 <= v < 0.5 for v in r["saturation"]) and all(0.0 < v < 1.0 for v in r["mean_abs"])

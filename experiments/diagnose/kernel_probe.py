@@ -65,7 +65,9 @@ def main(argv=None) -> int:
         seeds = f"{args.seeds} (no vmap)" if args.no_vmap else args.seeds
         print(f"| {kernel} | {schedule} | {precision} | {seeds} | {r['ms']:.3f} | {r['compile_s']:.1f} "
               f"| {r['finite']} | {counts} |", flush=True)
-        if trace_dir:
+        if trace_dir and r["trace_error"]:
+            print(f"no trace of {row}: {r['trace_error']}", flush=True)
+        elif trace_dir:
             print_trace(trace_dir, f"{row}, one call of {args.scan} updates", args.top)
         if args.hlo_out:
             pathlib.Path(args.hlo_out).mkdir(parents=True, exist_ok=True)

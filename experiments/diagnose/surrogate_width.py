@@ -7,6 +7,8 @@ For each (init_gain, surrogate_beta): the spike rate and surrogate window (jsnn.
 spiking layer, and the norm of each layer's kernel gradient of the actor loss (E17, through the critic) and of the
 critic loss (E16 against y = 0), on observations uniform within the shipped DDPG model's bounds (E11,
 models/<env>-ddpg/bounds.npz) and the actor's own actions. One seed, CPU is fine (about a minute).
+A second table gives, per init_gain, the initial actor's saturation (the fraction of action components with
+|a| > 0.99, E13's tanh; jsnn.losses' `actor/saturation`) and mean |a| over --saturation-seeds initialisations.
 """
 
 from __future__ import annotations
@@ -81,6 +83,38 @@ def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool =
     return rows
 
 
+def initial_saturation(env_name: str, gains, seeds: int, batch: int, tiny: bool = False) -> list[dict]:
+    """One row per init_gain: the initial actors' action saturation (|a| > losses.SATURATED) and mean |a|, each
+    a list over `seeds` initialisations, on observations uniform within the shipped DDPG model's bounds."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import envs
+    from jsnn import config as config_lib
+    from jsnn.agents import make_agent
+    from jsnn.losses import SATURATED
+    from jsnn.models import resolve_model_path
+    from jsnn.run import load_bounds
+
+    env = envs.make(env_name)
+    s_min, s_max = load_bounds(resolve_model_path(f"{env_name}-ddpg"))
+    obs = jnp.asarray(np.random.default_rng(0).uniform(s_min, s_max, (batch, env.observation_size)), jnp.float32)
+    small = dict(actor_hidden=(16, 16), critic_hidden=(16, 16), critic_state_hidden=16, t_sim=5) if tiny else {}
+    rows = []
+    for gain in gains:
+        cfg = config_lib.load("fsddpg", env_name).replace(init_gain=gain, scan_unroll=1, **small)
+        agent = make_agent(cfg, env.action_size, (s_min, s_max))
+        saturation, mean_abs = [], []
+        for seed in range(seeds):
+            actor, _ = agent.init(jax.random.PRNGKey(seed), env.observation_size)
+            action = jnp.abs(agent.action_of(agent.act(actor, obs)[1]))
+            saturation.append(float(jnp.mean(action > SATURATED)))
+            mean_abs.append(float(jnp.mean(action)))
+        rows.append(dict(gain=gain, saturation=saturation, mean_abs=mean_abs))
+    return rows
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="hopper")
@@ -88,6 +122,7 @@ def main(argv=None) -> int:
     p.add_argument("--gains", type=float, nargs="+", default=[1.0, 3.0])
     p.add_argument("--batch", type=int, default=100)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--saturation-seeds", type=int, default=3, help="initialisations for the saturation table")
     p.add_argument("--tiny", action="store_true", help="16-unit layers and T = 5 (a smoke run)")
     args = p.parse_args(argv)
     if args.batch < 1:
@@ -100,6 +135,14 @@ def main(argv=None) -> int:
     for r in rows:
         cells = ["-" if r[k] is None else f"{r[k]:.4f}" for k in ("rate", "window")]
         print(f"| {r['gain']:g} | {r['beta']:g} | {r['layer']} | {cells[0]} | {cells[1]} | {r['grad_norm']:.3g} |")
+    if args.saturation_seeds > 0:
+        print(f"\nInitial actors ({args.saturation_seeds} seeds, the batch above): action saturation (|a| > 0.99) "
+              "and mean |a|, per seed")
+        print("| init_gain | saturation | mean abs(a) |")
+        print("|---|---|---|")
+        for r in initial_saturation(args.env, args.gains, args.saturation_seeds, args.batch, args.tiny):
+            print(f"| {r['gain']:g} | {', '.join(f'{v:.3f}' for v in r['saturation'])} "
+                  f"| {', '.join(f'{v:.3f}' for v in r['mean_abs'])} |")
     return 0
 
 
