@@ -32,7 +32,7 @@ def actor_loss(actor_params: Params, agent: Agent, critic_params: Params, obs: j
     """E17: -mean Q(s, mu(s)). Returns (loss, aux with `actor/saturation`: the fraction of action components with
     |a| > 0.99, where tanh's gradient has all but vanished)."""
     _, rep = agent.act(actor_params, obs)
-    return -jnp.mean(agent.q(critic_params, obs, rep)), {"actor/saturation": _saturation(agent, rep)}
+    return -jnp.mean(agent.q(critic_params, obs, rep)), {"actor/saturation": action_saturation(agent, rep)}
 
 
 def layer_diagnostics(agent: Agent, actor_params: Params, critic_params: Params, batch: Transition):
@@ -45,7 +45,7 @@ def layer_diagnostics(agent: Agent, actor_params: Params, critic_params: Params,
     return jax.lax.stop_gradient({**actor_diag, **critic_diag})
 
 
-def _saturation(agent: Agent, rep: jax.Array) -> jax.Array:
+def action_saturation(agent: Agent, rep: jax.Array) -> jax.Array:
     """The fraction of action components of `rep` with |a| > SATURATED (no gradient)."""
     return jnp.mean(jnp.abs(jax.lax.stop_gradient(agent.action_of(rep))) > SATURATED)
 
@@ -98,7 +98,7 @@ def paired_gradients(agent: Agent, actor: Params, target_actor: Params, critic: 
         a_loss, d_rep = jax.value_and_grad(lambda r: -jnp.mean(agent.q(updated_critic, batch.obs, r)))(
             jax.lax.stop_gradient(rep))
         (a_grads,) = act_vjp(jnp.stack([jnp.zeros_like(d_rep), d_rep]))
-        return a_loss, {"actor/saturation": _saturation(agent, rep)}, a_grads
+        return a_loss, {"actor/saturation": action_saturation(agent, rep)}, a_grads
 
     return c_loss, c_aux, c_grads, actor_step
 

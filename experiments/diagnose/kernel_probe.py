@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import gzip
 import itertools
-import json
 import pathlib
 import re
 import sys
@@ -79,16 +78,14 @@ def main(argv=None) -> int:
 
 def print_trace(trace_dir: str, what: str, top: int) -> None:
     """Print profile_chunk.summarise of the newest trace under `trace_dir` (rows of ms per thread and name)."""
-    from profile_chunk import summarise
+    from profile_chunk import newest_trace, summarise
 
-    traces = sorted(pathlib.Path(trace_dir).glob("plugins/profile/*/*.trace.json.gz"), key=lambda f: f.stat().st_mtime)
-    if not traces:
+    found = newest_trace(trace_dir)
+    if found is None:
         print(f"no *.trace.json.gz under {trace_dir}", flush=True)
         return
-    with gzip.open(traces[-1], "rt") as f:
-        trace = json.load(f)
-    print(f"trace of {what}: {traces[-1]}", flush=True)
-    print("\n".join(summarise(trace, top)), flush=True)
+    print(f"trace of {what}: {found[0]}", flush=True)
+    print("\n".join(summarise(found[1], top)), flush=True)
 
 
 if __name__ == "__main__":

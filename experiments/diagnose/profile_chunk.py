@@ -26,6 +26,15 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 
 
+def newest_trace(trace_dir: str | pathlib.Path) -> tuple[pathlib.Path, dict] | None:
+    """(path, events) of the newest `*.trace.json.gz` that `jax.profiler.trace(trace_dir)` wrote; None if none."""
+    traces = sorted(pathlib.Path(trace_dir).glob("plugins/profile/*/*.trace.json.gz"), key=lambda f: f.stat().st_mtime)
+    if not traces:
+        return None
+    with gzip.open(traces[-1], "rt") as f:
+        return traces[-1], json.load(f)
+
+
 def summarise(trace: dict, top: int) -> list[str]:
     """Markdown lines: per thread kind, the total event time, and the `top` names by total duration."""
     names = {}  # (pid, tid) -> thread name
@@ -84,13 +93,12 @@ def main(argv=None) -> int:
     with jax.profiler.trace(str(out)):
         state, _ = compiled(state)
         jax.block_until_ready(state.steps)
-    traces = sorted(out.glob("plugins/profile/*/*.trace.json.gz"), key=lambda f: f.stat().st_mtime)
-    if not traces:
+    found = newest_trace(out)
+    if found is None:
         print(f"no *.trace.json.gz under {out}", flush=True)
         return 1
-    with gzip.open(traces[-1], "rt") as f:
-        trace = json.load(f)
-    print(f"trace: {traces[-1]} (durations summed per thread; {args.chunk_steps} vector steps)")
+    path, trace = found
+    print(f"trace: {path} (durations summed per thread; {args.chunk_steps} vector steps)")
     print("\n".join(summarise(trace, args.top)), flush=True)
     return 0
 

@@ -34,31 +34,39 @@ def _kernel_norms(grads) -> dict[str, float]:
     return out
 
 
-def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool = False) -> list[dict]:
-    """One row per (init_gain, beta, layer): spike rate and surrogate window (None for LI layers) and the norm of
-    the layer's kernel gradient (E17 for actor layers, E16 against y = 0 for critic layers)."""
-    import jax
+def _setup(env_name: str, batch: int, seed: int, tiny: bool):
+    """(env, bounds, observations, preset) shared by both tables: `batch` observations uniform within the shipped
+    DDPG model's bounds (E11) and the FS-DDPG preset config (16-unit layers and T = 5 if `tiny`)."""
     import jax.numpy as jnp
     import numpy as np
 
     import envs
     from jsnn import config as config_lib
-    from jsnn.agents import make_agent
-    from jsnn.losses import actor_loss, critic_loss
     from jsnn.models import resolve_model_path
-    from jsnn.replay import Transition
     from jsnn.run import load_bounds
 
     env = envs.make(env_name)
-    s_min, s_max = load_bounds(resolve_model_path(f"{env_name}-ddpg"))
-    obs = jnp.asarray(np.random.default_rng(seed).uniform(s_min, s_max, (batch, env.observation_size)), jnp.float32)
+    bounds = load_bounds(resolve_model_path(f"{env_name}-ddpg"))
+    obs = jnp.asarray(np.random.default_rng(seed).uniform(*bounds, (batch, env.observation_size)), jnp.float32)
     small = dict(actor_hidden=(16, 16), critic_hidden=(16, 16), critic_state_hidden=16, t_sim=5) if tiny else {}
+    return env, bounds, obs, config_lib.load("fsddpg", env_name).replace(scan_unroll=1, **small)
+
+
+def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool = False) -> list[dict]:
+    """One row per (init_gain, beta, layer): spike rate and surrogate window (None for LI layers) and the norm of
+    the layer's kernel gradient (E17 for actor layers, E16 against y = 0 for critic layers)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jsnn.agents import make_agent
+    from jsnn.losses import actor_loss, critic_loss
+    from jsnn.replay import Transition
+
+    env, bounds, obs, preset = _setup(env_name, batch, seed, tiny)
     rows = []
     for gain in gains:
         for beta in betas:
-            cfg = config_lib.load("fsddpg", env_name).replace(init_gain=gain, surrogate_beta=beta, scan_unroll=1,
-                                                              **small)
-            agent = make_agent(cfg, env.action_size, (s_min, s_max))
+            agent = make_agent(preset.replace(init_gain=gain, surrogate_beta=beta), env.action_size, bounds)
             actor, critic = agent.init(jax.random.PRNGKey(seed), env.observation_size)
 
             @jax.jit
@@ -83,34 +91,27 @@ def measure(env_name: str, gains, betas, batch: int, seed: int = 0, tiny: bool =
     return rows
 
 
-def initial_saturation(env_name: str, gains, seeds: int, batch: int, tiny: bool = False) -> list[dict]:
-    """One row per init_gain: the initial actors' action saturation (|a| > losses.SATURATED) and mean |a|, each
-    a list over `seeds` initialisations, on observations uniform within the shipped DDPG model's bounds."""
+def initial_saturation(env_name: str, gains, seeds: int, batch: int, seed: int = 0,
+                       tiny: bool = False) -> list[dict]:
+    """One row per init_gain: the initial actors' action saturation (`losses.action_saturation`, the training
+    metric `actor/saturation`) and mean |a|, each a list over `seeds` initialisations (keys 0 .. seeds - 1), on
+    the observations of `measure` for `seed`."""
     import jax
     import jax.numpy as jnp
-    import numpy as np
 
-    import envs
-    from jsnn import config as config_lib
     from jsnn.agents import make_agent
-    from jsnn.losses import SATURATED
-    from jsnn.models import resolve_model_path
-    from jsnn.run import load_bounds
+    from jsnn.losses import action_saturation
 
-    env = envs.make(env_name)
-    s_min, s_max = load_bounds(resolve_model_path(f"{env_name}-ddpg"))
-    obs = jnp.asarray(np.random.default_rng(0).uniform(s_min, s_max, (batch, env.observation_size)), jnp.float32)
-    small = dict(actor_hidden=(16, 16), critic_hidden=(16, 16), critic_state_hidden=16, t_sim=5) if tiny else {}
+    env, bounds, obs, preset = _setup(env_name, batch, seed, tiny)
     rows = []
     for gain in gains:
-        cfg = config_lib.load("fsddpg", env_name).replace(init_gain=gain, scan_unroll=1, **small)
-        agent = make_agent(cfg, env.action_size, (s_min, s_max))
+        agent = make_agent(preset.replace(init_gain=gain), env.action_size, bounds)
         saturation, mean_abs = [], []
-        for seed in range(seeds):
-            actor, _ = agent.init(jax.random.PRNGKey(seed), env.observation_size)
-            action = jnp.abs(agent.action_of(agent.act(actor, obs)[1]))
-            saturation.append(float(jnp.mean(action > SATURATED)))
-            mean_abs.append(float(jnp.mean(action)))
+        for k in range(seeds):
+            actor, _ = agent.init(jax.random.PRNGKey(k), env.observation_size)
+            rep = agent.act(actor, obs)[1]
+            saturation.append(float(action_saturation(agent, rep)))
+            mean_abs.append(float(jnp.mean(jnp.abs(agent.action_of(rep)))))
         rows.append(dict(gain=gain, saturation=saturation, mean_abs=mean_abs))
     return rows
 
@@ -140,7 +141,7 @@ def main(argv=None) -> int:
               "and mean |a|, per seed")
         print("| init_gain | saturation | mean abs(a) |")
         print("|---|---|---|")
-        for r in initial_saturation(args.env, args.gains, args.saturation_seeds, args.batch, args.tiny):
+        for r in initial_saturation(args.env, args.gains, args.saturation_seeds, args.batch, args.seed, args.tiny):
             print(f"| {r['gain']:g} | {', '.join(f'{v:.3f}' for v in r['saturation'])} "
                   f"| {', '.join(f'{v:.3f}' for v in r['mean_abs'])} |")
     return 0
