@@ -55,13 +55,14 @@ class Agent:
     encoder: EncoderParameters | None = None
     bounds: tuple[Array, Array] | None = None
     unroll: int | bool = True  # lax.scan unroll of the encoder's T steps
+    kernel: str = "scan"  # how the encoder's recurrence runs (jsnn.neurons.KERNELS), as the networks' neurons
 
     # -- observations -> network inputs
     def _state_input(self, obs: Array) -> Array:
         if not self.spiking:
             return obs
         s_min, s_max = self.bounds
-        return encode_min_max(obs, s_min, s_max, self.encoder, unroll=self.unroll)  # [T, B, 2d]
+        return encode_min_max(obs, s_min, s_max, self.encoder, unroll=self.unroll, kernel=self.kernel)  # [T, B, 2d]
 
     # -- networks
     def init(self, key: Array, obs_size: int) -> tuple[Params, Params]:
@@ -158,4 +159,5 @@ def make_agent(config: TrainConfig, action_size: int, bounds: tuple[Any, Any] | 
         encoder=encoder,
         bounds=(s_min, s_max),
         unroll=unroll,
+        kernel=config.neuron_kernel,
     )

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from jsnn.neurons import LIFParameters, _check_finite, fire_and_reset, integrate
+from jsnn.neuron_kernels import constants, fused_encoder
+from jsnn.neurons import LIFParameters, _check_finite, _use_pallas, fire_and_reset, integrate
 
 Array = jax.Array
 
@@ -97,15 +98,20 @@ def encoder_currents(obs: Array, s_min: Array, s_max: Array, params: EncoderPara
 
 
 def encode_min_max(
-    obs: Array, s_min: Array, s_max: Array, params: EncoderParameters = EncoderParameters(), *, unroll: int | bool = True
+    obs: Array, s_min: Array, s_max: Array, params: EncoderParameters = EncoderParameters(), *,
+    unroll: int | bool = True, kernel: str = "scan",
 ) -> Array:
     """Min-max current coding, E7-E10: observations [..., d] -> spikes [T_sim, ..., 2d].
 
     The currents of E9 drive LIF neurons as a constant direct current (E1 with i = I, no synaptic
     filtering), starting from v = 0; spikes and resets follow E3, E4 with the encoder's parameters.
+    `kernel`: "scan" (`lax.scan`, `unroll` steps at a time) or "pallas" (one fused kernel,
+    jsnn.neuron_kernels.fused_encoder; forward only, concrete `params`), as for jsnn.neurons.lif_scan.
     """
     current = encoder_currents(obs, s_min, s_max, params)
     lif = params.lif()
+    if _use_pallas(kernel):
+        return fused_encoder(current, params.t_sim, constants(lif, spiking=True)).astype(current.dtype)
 
     def step(v, _):
         v_new = integrate(v, current, lif.tau_mem_inv, lif.v_leak, lif.dt)  # E1 with i = I (E10)

@@ -112,22 +112,40 @@ def _backward_kernel(v_ref, *refs, k: _Constants, with_v_bar: bool = True):
         lam_i = v_bar * feed_i + lam_i * keep_i
 
 
-def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants) -> tuple[Array, ...]:
-    """Run `kernel` over [T, N] arrays in blocks of BLOCK neurons (N padded up to a multiple of BLOCK)."""
+def _encoder_kernel(current_ref, z_ref, *, k: _Constants):
+    """Direct currents I [1, BLOCK] -> encoder spikes z [T, BLOCK]: E1 with i = I (E10), then E3, E4, from v = 0,
+    in jsnn.encoders.encode_min_max's order."""
+    current = current_ref[0]
+    v = jnp.zeros_like(current)
+    for t in range(z_ref.shape[0]):
+        v_new = v + k.dt * k.tau_mem_inv * ((k.v_leak - v) + current)  # E1, E10
+        z = (v_new - k.v_th > 0).astype(jnp.float32)  # E3
+        v = (1.0 - z) * v_new + z * k.v_reset  # E4
+        z_ref[t] = z
+
+
+def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
+          out_steps: int | None = None) -> tuple[Array, ...]:
+    """Run `kernel` over [T_j, N] arrays in blocks of BLOCK neurons (N padded up to a multiple of BLOCK); the
+    outputs are [out_steps, N] (default: the first input's T)."""
     from jax.experimental import pallas as pl
 
-    steps, n = inputs[0].shape
+    n = inputs[0].shape[1]
+    steps = inputs[0].shape[0] if out_steps is None else out_steps
     block = min(BLOCK, max(16, pl.next_power_of_2(n)))
     padded = pl.cdiv(n, block) * block
     if padded != n:
         inputs = tuple(jnp.pad(a, ((0, 0), (0, padded - n))) for a in inputs)
-    spec = pl.BlockSpec((steps, block), lambda j: (0, j))
+
+    def spec(rows):
+        return pl.BlockSpec((rows, block), lambda j: (0, j))
+
     outs = pl.pallas_call(
         functools.partial(kernel, k=k),
         out_shape=[jax.ShapeDtypeStruct((steps, padded), jnp.float32)] * num_outputs,
         grid=(padded // block,),
-        in_specs=[spec] * len(inputs),
-        out_specs=[spec] * num_outputs,
+        in_specs=[spec(a.shape[0]) for a in inputs],
+        out_specs=[spec(steps)] * num_outputs,
         interpret=k.interpret,
     )(*inputs)
     return tuple(o[:, :n] for o in outs) if padded != n else tuple(outs)
@@ -166,3 +184,15 @@ def fused_recurrence(x: Array, k: _Constants) -> tuple[Array, ...]:
     shape = x.shape
     outs = _fused(jnp.asarray(x, jnp.float32).reshape(shape[0], -1), k)
     return tuple(o.reshape(shape) for o in outs)
+
+
+def fused_encoder(current: Array, t_sim: int, k: _Constants) -> Array:
+    """Encoder currents [..., n] -> spikes [t_sim, ..., n] (E10, E3, E4) as one kernel launch, forward only (the
+    encoder has no parameters; its input, the observation, is never differentiated). `k` from `constants` of
+    the encoder's LIFParameters. Besides the launch it saves, it keeps XLA from fusing the unrolled T-step chain
+    into one loop fusion that recomputes it per use: on an H200 that fusion took 364 ms per acting step
+    (BENCHMARKS.md, session 36)."""
+    shape = current.shape
+    flat = jax.lax.stop_gradient(jnp.asarray(current, jnp.float32)).reshape(1, -1)
+    (spikes,) = _call(_encoder_kernel, (flat,), 1, k, out_steps=t_sim)
+    return spikes.reshape((t_sim,) + shape)

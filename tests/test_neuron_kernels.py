@@ -114,6 +114,28 @@ def test_spiking_networks_with_the_kernel_give_the_scans_gradients():
     np.testing.assert_allclose(np.asarray(flat_p), np.asarray(flat_s), rtol=1e-4, atol=1e-6 * float(jnp.abs(flat_s).max()))
 
 
+@pytest.mark.parametrize("rescale", ["per_channel", "shared"])
+def test_encoder_kernel_equals_the_scan(rescale):
+    """encode_min_max (E7-E10) as one kernel: the scan's spikes exactly, observations inside and beyond the bounds,
+    a batch that is not a multiple of the block, and vmapped and jitted over seeds as in training."""
+    from jsnn.encoders import EncoderParameters, encode_min_max
+
+    params = EncoderParameters(t_sim=30, rescale=rescale)
+    s_min, s_max = jnp.linspace(-3.0, -0.5, 11), jnp.linspace(0.5, 4.0, 11)
+    obs = jax.random.uniform(jax.random.PRNGKey(3), (3, 7, 11), minval=-5.0, maxval=5.0)  # 3 seeds x 7 envs
+
+    def encode(o, kernel):
+        return encode_min_max(o, s_min, s_max, params, unroll=1, kernel=kernel)
+
+    scan, fused = encode(obs[0], "scan"), encode(obs[0], "pallas")
+    assert fused.shape == (30, 7, 22) and fused.dtype == scan.dtype
+    assert 0.05 < float(scan.mean()) < 0.9  # neurons spike at several rates
+    np.testing.assert_array_equal(np.asarray(fused), np.asarray(scan))
+    seeds = jax.jit(jax.vmap(lambda o: encode(o, "pallas")))(obs)
+    for s in range(3):
+        np.testing.assert_array_equal(np.asarray(seeds[s]), np.asarray(encode(obs[s], "scan")))
+
+
 def test_kernel_errors_are_clear():
     x = _inputs((4, 8))
     with pytest.raises(ValueError, match="unknown neuron kernel 'cuda'"):
