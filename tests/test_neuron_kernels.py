@@ -136,6 +136,20 @@ def test_encoder_kernel_equals_the_scan(rescale):
         np.testing.assert_array_equal(np.asarray(seeds[s]), np.asarray(encode(obs[s], "scan")))
 
 
+def test_the_pallas_agent_encodes_with_the_kernel():
+    """With neuron_kernel=pallas the agent's observation encoding is the one kernel, not the unrolled scan that XLA
+    fused into a 364-ms kernel on an H200 (BENCHMARKS.md, session 36); with scan it is the scan."""
+    from jsnn import config as config_lib
+    from jsnn.agents import make_agent
+
+    cfg = config_lib.load("fsddpg", "hopper", overrides=["t_sim=6"])
+    bounds = (np.full(11, -2.0, np.float32), np.full(11, 2.0, np.float32))
+    obs = jnp.zeros((4, 11))
+    for kernel, calls in (("pallas", 1), ("scan", 0)):
+        jaxpr = str(jax.make_jaxpr(make_agent(cfg.replace(neuron_kernel=kernel), 3, bounds)._state_input)(obs))
+        assert jaxpr.count("pallas_call") == calls, kernel
+
+
 def test_kernel_errors_are_clear():
     x = _inputs((4, 8))
     with pytest.raises(ValueError, match="unknown neuron kernel 'cuda'"):
