@@ -1,4 +1,5 @@
-"""Fused LIF and LI recurrences: one Pallas kernel per layer and direction (issue 7).
+"""Fused LIF and LI recurrences: one Pallas kernel per layer and direction (issue 7); and the observation
+encoder's recurrence (E10) as one forward kernel, `fused_encoder`.
 
 `jsnn.neurons.lif_scan` / `li_scan` with `kernel="pallas"` land here. The equations are jsnn.neurons' (E1-E5,
 surrogate gradient E6, reset gradient per `LIFParameters.detach_reset`); only the schedule differs. An unrolled
