@@ -10,8 +10,8 @@
 # (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
 #
 # The compilation cache also outlives the machine: it comes back as $OUT/xla-cache.tgz (if at most 16 MiB, the most one
-# file from $OUT may be). The carry holds 64 MiB with the tracked files (17 MiB in session 36) and .whl/ (40 MiB, peers'
-# wheels included), so a cache fits beside them only when small or beside a .whl/ without the peers' wheels. Unpacked here
+# file from $OUT may be). The carry holds 64 MiB with the tracked files (17 MiB in session 36) and .whl/ (40 MiB,
+# peers' wheels included): a cache fits beside them only when small, or beside a .whl/ without the peers'. Unpacked here
 # into .xla-cache/ (git-ignored) and named in a later call's carry ([".whl", ".xla-cache"]), it seeds runs/xla-cache on
 # a fresh machine, whose programs then load instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by
 # card, JAX version and XLA flags, so H100 and H200 entries share the folder.
