@@ -42,9 +42,10 @@ class _Dense(nn.Module):
     features: int
     kernel_init: Callable
     bias_init: Callable
+    split_bias: bool = False  # return (product, bias) for a consumer that adds the bias itself
 
     @nn.compact
-    def __call__(self, parts: tuple[Array, ...]) -> Array:
+    def __call__(self, parts: tuple[Array, ...]) -> Array | tuple[Array, Array]:
         widths = [x.shape[-1] for x in parts]
         kernel = self.param("kernel", self.kernel_init, (sum(widths), self.features))
         bias = self.param("bias", self.bias_init, (self.features,))
@@ -52,7 +53,7 @@ class _Dense(nn.Module):
         for x, w in zip(parts, widths):
             y = x @ kernel[start:start + w]
             out, start = (y if out is None else out + y), start + w
-        return out + bias
+        return (out, bias) if self.split_bias else out + bias
 
 
 class TorchDense(nn.Module):
@@ -60,17 +61,19 @@ class TorchDense(nn.Module):
 
     `weight_gain` scales the initial weights (not the biases); 1 is PyTorch's default. The input is an array or
     a tuple of arrays that act as their concatenation on the last axis (fan_in = the summed width).
+    `split_bias=True` returns (x W, b) instead of x W + b (same parameters).
     """
 
     features: int
     weight_gain: float = 1.0
+    split_bias: bool = False
 
     @nn.compact
-    def __call__(self, x: Array | tuple[Array, ...]) -> Array:
+    def __call__(self, x: Array | tuple[Array, ...]) -> Array | tuple[Array, Array]:
         parts = tuple(x) if isinstance(x, (tuple, list)) else (x,)
         fan_in = sum(p.shape[-1] for p in parts)
         return _Dense(self.features, kernel_init=torch_uniform(fan_in, self.weight_gain),
-                      bias_init=torch_uniform(fan_in), name="Dense_0")(parts)
+                      bias_init=torch_uniform(fan_in), split_bias=self.split_bias, name="Dense_0")(parts)
 
 
 class LIFLayer(nn.Module):
@@ -85,8 +88,10 @@ class LIFLayer(nn.Module):
 
     @nn.compact
     def __call__(self, x: Array | tuple[Array, ...]) -> Array:
-        current = TorchDense(self.features, self.weight_gain)(x)  # one matmul (per input part) for all T steps
-        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll, kernel=self.kernel)
+        # one matmul (per input part) for all T steps; the Pallas kernel adds the bias itself
+        current, bias = TorchDense(self.features, self.weight_gain, split_bias=True)(x)
+        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll, kernel=self.kernel,
+                                    bias=bias)
         self.sow("diagnostics", "rate", jnp.mean(spikes))
         self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
         return spikes
@@ -103,7 +108,8 @@ class LILayer(nn.Module):
 
     @nn.compact
     def __call__(self, x: Array) -> Array:
-        return li_scan(TorchDense(self.features, self.weight_gain)(x), self.li, unroll=self.unroll, kernel=self.kernel)
+        current, bias = TorchDense(self.features, self.weight_gain, split_bias=True)(x)
+        return li_scan(current, self.li, unroll=self.unroll, kernel=self.kernel, bias=bias)
 
 
 @dataclasses.dataclass(frozen=True)

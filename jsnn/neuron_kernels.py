@@ -67,8 +67,10 @@ def constants(params, spiking: bool) -> _Constants:
 
 
 # ---------------------------------------------------------------------------------------------- kernels
-def _forward_kernel(x_ref, *out_refs, k: _Constants):
-    """x [T, BLOCK] -> (z, v') [T, BLOCK] for LIF, v' [T, BLOCK] for LI; E1-E5 in jsnn.neurons' order."""
+def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants):
+    """(x [T, BLOCK], bias [1, BLOCK]) -> (z, v') [T, BLOCK] for LIF, v' [T, BLOCK] for LI; E1-E5 in jsnn.neurons'
+    order, with x_t + bias the input of E5 (the layer's bias, added here instead of in a pass of its own)."""
+    bias = bias_ref[0]
     steps = x_ref.shape[0]
     v = jnp.zeros(x_ref.shape[1:], jnp.float32)
     i = jnp.zeros_like(v)
@@ -83,7 +85,7 @@ def _forward_kernel(x_ref, *out_refs, k: _Constants):
         else:
             v = v_new
             out_refs[0][t] = v_new
-        i = i_new + x_ref[t]  # E5
+        i = i_new + (x_ref[t] + bias)  # E5
 
 
 def _backward_kernel(v_ref, *refs, k: _Constants, with_v_bar: bool = True):
@@ -153,24 +155,27 @@ def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
 
 
 # ---------------------------------------------------------------------------------------------- custom_vjp
-@functools.partial(jax.custom_vjp, nondiff_argnums=(1,))
-def _fused(x: Array, k: _Constants) -> tuple[Array, ...]:
-    return _call(_forward_kernel, (x,), 2 if k.spiking else 1, k)
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _fused(x: Array, bias: Array, k: _Constants) -> tuple[Array, ...]:
+    return _call(_forward_kernel, (x, bias), 2 if k.spiking else 1, k)
 
 
-def _fused_fwd(x, k):
-    outs = _fused(x.value, k)
+def _fused_fwd(x, bias, k):
+    outs = _fused(x.value, bias.value, k)
     return outs, outs[-1]  # the pre-reset voltages v' (LIF) / voltages (LI)
 
 
 def _fused_bwd(k, v, cotangents):
     """Symbolic zeros (jax.custom_vjp symbolic_zeros=True): a voltage cotangent that is zero (the usual case: the
-    voltages feed only metrics) is neither materialised nor read; a zero spike cotangent is materialised."""
+    voltages feed only metrics) is neither materialised nor read; a zero spike cotangent is materialised. The
+    bias's cotangent is x_bar summed over T."""
     *spike_bar, v_bar = cotangents
     spike_bar = [jnp.zeros_like(v) if _is_zero(c) else c for c in spike_bar]
     if _is_zero(v_bar):
-        return _call(functools.partial(_backward_kernel, with_v_bar=False), (v, *spike_bar), 1, k)
-    return _call(_backward_kernel, (v, *spike_bar, v_bar), 1, k)
+        (x_bar,) = _call(functools.partial(_backward_kernel, with_v_bar=False), (v, *spike_bar), 1, k)
+    else:
+        (x_bar,) = _call(_backward_kernel, (v, *spike_bar, v_bar), 1, k)
+    return x_bar, jnp.sum(x_bar, axis=0, keepdims=True)
 
 
 def _is_zero(cotangent) -> bool:
@@ -180,10 +185,15 @@ def _is_zero(cotangent) -> bool:
 _fused.defvjp(_fused_fwd, _fused_bwd, symbolic_zeros=True)
 
 
-def fused_recurrence(x: Array, k: _Constants) -> tuple[Array, ...]:
-    """x [T, ..., n] -> (spikes, pre-reset voltages) for LIF, (voltages,) for LI, each [T, ..., n] (float32)."""
+def fused_recurrence(x: Array, k: _Constants, bias: Array | None = None) -> tuple[Array, ...]:
+    """x [T, ..., n] (and a bias [n] added to every step's input) -> (spikes, pre-reset voltages) for LIF,
+    (voltages,) for LI, each [T, ..., n] (float32)."""
     shape = x.shape
-    outs = _fused(jnp.asarray(x, jnp.float32).reshape(shape[0], -1), k)
+    bias = jnp.zeros(shape[-1:], jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
+    if bias.shape != shape[-1:]:
+        raise ValueError(f"the bias must have shape {shape[-1:]} (the input's last axis), got {bias.shape}")
+    row = jnp.broadcast_to(bias, shape[1:]).reshape(1, -1)
+    outs = _fused(jnp.asarray(x, jnp.float32).reshape(shape[0], -1), row, k)
     return tuple(o.reshape(shape) for o in outs)
 
 

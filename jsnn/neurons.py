@@ -149,6 +149,7 @@ def lif_scan(
     return_voltages: bool = False,
     unroll: int | bool = True,
     kernel: str = "scan",
+    bias: Array | None = None,
 ) -> Array | tuple[Array, Array]:
     """Simulate a LIF layer for T steps from zero state (E1-E5) with `lax.scan`.
 
@@ -160,14 +161,19 @@ def lif_scan(
       unroll: passed to `lax.scan` (True unrolls all T steps, the fastest setting measured).
       kernel: "scan" (`lax.scan` of `lif_step`) or "pallas" (the same recurrence as one fused kernel per
         direction, jsnn.neuron_kernels; needs concrete `params`).
+      bias: optional [n], added to x at every step (a layer's bias: the Pallas kernel adds it itself, which saves
+        XLA a pass over [T, ..., n]; the same numbers as adding it to x first).
 
     Returns:
       spikes z of shape [T, ..., n] (and the voltages of the same shape if `return_voltages`).
     """
     _check_time_major(x, "lif_scan")
     if _use_pallas(kernel):
-        spikes, voltages = (o.astype(x.dtype) for o in fused_recurrence(x, constants(params, spiking=True)))
+        outs = fused_recurrence(x, constants(params, spiking=True), bias)
+        spikes, voltages = (o.astype(x.dtype) for o in outs)
         return (spikes, voltages) if return_voltages else spikes
+    if bias is not None:
+        x = x + bias
 
     def step(state, x_t):
         state, z, v_pre = lif_step(state, x_t, params)
@@ -178,12 +184,14 @@ def lif_scan(
 
 
 def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bool = True,
-            kernel: str = "scan") -> Array:
+            kernel: str = "scan", bias: Array | None = None) -> Array:
     """Simulate a leaky-integrate layer for T steps from zero state (E1, E2, E5); returns voltages [T, ..., n].
-    `unroll` and `kernel` as in `lif_scan`."""
+    `unroll`, `kernel` and `bias` as in `lif_scan`."""
     _check_time_major(x, "li_scan")
     if _use_pallas(kernel):
-        return fused_recurrence(x, constants(params, spiking=False))[0].astype(x.dtype)
+        return fused_recurrence(x, constants(params, spiking=False), bias)[0].astype(x.dtype)
+    if bias is not None:
+        x = x + bias
 
     def step(state, x_t):
         state = li_step(state, x_t, params)

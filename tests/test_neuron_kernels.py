@@ -66,6 +66,36 @@ def test_li_kernel_equals_scan_values_and_gradients():
                                rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.parametrize("spiking", [True, False])
+def test_kernel_adds_the_bias_as_the_scan_of_x_plus_bias(spiking):
+    """A layer's bias given to the kernel (it adds it itself): the values of the scan of x + bias exactly, and the
+    gradients of x and of the bias (x_bar summed over T and batch) to float rounding, vmapped over seeds."""
+    x = jnp.stack([_inputs((10, 4, 37), seed=s) for s in range(2)])  # 2 seeds
+    bias = jnp.stack([_inputs((37,), 8.0, seed=10 + s) for s in range(2)])
+    w = _inputs((10, 4, 37), 1.0, 5)
+
+    def run(x, bias, kernel):
+        if spiking:
+            return lif_scan(x, LIFParameters(), unroll=1, kernel=kernel, bias=bias)
+        return li_scan(x, LIParameters(), unroll=1, kernel=kernel, bias=bias)
+
+    def loss(x, bias, kernel):
+        return jnp.sum(run(x, bias, kernel) * w)
+
+    fused = jax.jit(jax.vmap(lambda x, b: run(x, b, "pallas")))(x, bias)
+    for s in range(2):
+        reference = run(x[s] + bias[s], None, "scan")  # the bias added first, as before the kernel took it
+        np.testing.assert_array_equal(np.asarray(fused[s]), np.asarray(reference))
+        np.testing.assert_array_equal(np.asarray(run(x[s], bias[s], "scan")), np.asarray(reference))
+    grads = {k: jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1)), in_axes=(0, 0, None)), static_argnums=2)(x, bias, k)
+             for k in ("scan", "pallas")}
+    for g_s, g_p in zip(grads["scan"], grads["pallas"]):
+        assert float(jnp.abs(g_s).max()) > 1e-3
+        np.testing.assert_allclose(np.asarray(g_p), np.asarray(g_s), rtol=1e-4, atol=1e-5)
+    with pytest.raises(ValueError, match="bias must have shape"):
+        lif_scan(x[0], kernel="pallas", bias=bias[0, :5])
+
+
 def test_kernel_under_vmap_and_jit_matches_each_seed():
     x = jnp.stack([_inputs((10, 4, 20), seed=s) for s in range(3)])
     fused = jax.jit(jax.vmap(lambda x: lif_scan(x, LIFParameters(), kernel="pallas")))(x)
