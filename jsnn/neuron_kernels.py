@@ -67,9 +67,10 @@ def constants(params, spiking: bool) -> _Constants:
 
 
 # ---------------------------------------------------------------------------------------------- kernels
-def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants):
+def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants, with_v: bool = True):
     """(x [T, BLOCK], bias [1, BLOCK]) -> (z, v') [T, BLOCK] for LIF, v' [T, BLOCK] for LI; E1-E5 in jsnn.neurons'
-    order, with x_t + bias the input of E5 (the layer's bias, added here instead of in a pass of its own)."""
+    order, with x_t + bias the input of E5 (the layer's bias, added here instead of in a pass of its own).
+    `with_v=False` (LIF only): z alone, for a pass whose voltages nothing reads."""
     bias = bias_ref[0]
     steps = x_ref.shape[0]
     v = jnp.zeros(x_ref.shape[1:], jnp.float32)
@@ -81,7 +82,8 @@ def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants):
             z = (v_new - k.v_th > 0).astype(jnp.float32)  # E3
             v = (1.0 - z) * v_new + z * k.v_reset  # E4
             out_refs[0][t] = z
-            out_refs[1][t] = v_new
+            if with_v:
+                out_refs[1][t] = v_new
         else:
             v = v_new
             out_refs[0][t] = v_new
@@ -171,7 +173,12 @@ def _fused_bwd(k, v, cotangents):
     bias's cotangent is x_bar summed over T."""
     *spike_bar, v_bar = cotangents
     spike_bar = [jnp.zeros_like(v) if _is_zero(c) else c for c in spike_bar]
-    if _is_zero(v_bar):
+    return _adjoint(k, v, spike_bar, None if _is_zero(v_bar) else v_bar)
+
+
+def _adjoint(k: _Constants, v: Array, spike_bar: list[Array], v_bar: Array | None) -> tuple[Array, Array]:
+    """The cotangents of (x, bias row) from the residual voltages and the outputs' cotangents (v_bar None: zero)."""
+    if v_bar is None:
         (x_bar,) = _call(functools.partial(_backward_kernel, with_v_bar=False), (v, *spike_bar), 1, k)
     else:
         (x_bar,) = _call(_backward_kernel, (v, *spike_bar, v_bar), 1, k)
@@ -185,16 +192,39 @@ def _is_zero(cotangent) -> bool:
 _fused.defvjp(_fused_fwd, _fused_bwd, symbolic_zeros=True)
 
 
-def fused_recurrence(x: Array, k: _Constants, bias: Array | None = None) -> tuple[Array, ...]:
+@functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
+def _fused_spikes(x: Array, bias: Array, k: _Constants) -> Array:
+    """LIF spikes without the voltages: undifferentiated (a target network's pass) it writes z only; differentiated,
+    the voltages are written as the backward's residual, as in `_fused`."""
+    return _call(functools.partial(_forward_kernel, with_v=False), (x, bias), 1, k)[0]
+
+
+def _fused_spikes_fwd(x, bias, k):
+    z, v = _fused(x.value, bias.value, k)
+    return z, v
+
+
+def _fused_spikes_bwd(k, v, z_bar):
+    return _adjoint(k, v, [jnp.zeros_like(v) if _is_zero(z_bar) else z_bar], None)
+
+
+_fused_spikes.defvjp(_fused_spikes_fwd, _fused_spikes_bwd, symbolic_zeros=True)
+
+
+def fused_recurrence(x: Array, k: _Constants, bias: Array | None = None, with_v: bool = True) -> tuple[Array, ...]:
     """x [T, ..., n] (and a bias [n] added to every step's input) -> (spikes, pre-reset voltages) for LIF,
-    (voltages,) for LI, each [T, ..., n] (float32)."""
+    (voltages,) for LI, each [T, ..., n] (float32). `with_v=False` (LIF): (spikes,) alone."""
     shape = x.shape
     bias = jnp.zeros(shape[-1:], jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
     if bias.shape != shape[-1:]:
         raise ValueError(f"the bias must have shape {shape[-1:]} (the input's last axis), got {bias.shape}")
     row = jnp.broadcast_to(bias, shape[1:]).reshape(1, -1)
-    outs = _fused(jnp.asarray(x, jnp.float32).reshape(shape[0], -1), row, k)
-    return tuple(o.reshape(shape) for o in outs)
+    flat = jnp.asarray(x, jnp.float32).reshape(shape[0], -1)
+    if not with_v:
+        if not k.spiking:
+            raise ValueError("with_v=False is for LIF layers (an LI layer's output is its voltages)")
+        return (_fused_spikes(flat, row, k).reshape(shape),)
+    return tuple(o.reshape(shape) for o in _fused(flat, row, k))
 
 
 def fused_encoder(current: Array, t_sim: int, k: _Constants) -> Array:

@@ -168,10 +168,9 @@ def lif_scan(
       spikes z of shape [T, ..., n] (and the voltages of the same shape if `return_voltages`).
     """
     _check_time_major(x, "lif_scan")
-    if _use_pallas(kernel):
-        outs = fused_recurrence(x, constants(params, spiking=True), bias)
-        spikes, voltages = (o.astype(x.dtype) for o in outs)
-        return (spikes, voltages) if return_voltages else spikes
+    if _use_pallas(kernel):  # without return_voltages, a pass that is not differentiated writes no voltages
+        outs = fused_recurrence(x, constants(params, spiking=True), bias, with_v=return_voltages)
+        return tuple(o.astype(x.dtype) for o in outs) if return_voltages else outs[0].astype(x.dtype)
     if bias is not None:
         x = x + bias
 
