@@ -138,3 +138,47 @@ def test_surrogate_width_initial_saturation_rows():
     for r in rows:
         assert len(r["saturation"]) == len(r["mean_abs"]) == 2
         assert all(0.0 <= v < 0.5 for v in r["saturation"]) and all(0.0 < v < 1.0 for v in r["mean_abs"])
+
+
+_HLO = """HloModule jit_chunk, is_scheduled=true
+
+%fused_add.1 (p0: f32[4,100]) -> f32[4,100] {
+  %p0 = f32[4,100]{1,0} parameter(0)
+  ROOT %add.1 = f32[4,100]{1,0} add(%p0, %p0)
+}
+
+%region_body.7 (arg: (f32[4,100], f32[4,100])) -> (f32[4,100], f32[4,100]) {
+  %arg = (f32[4,100]{1,0}, f32[4,100]{1,0}) parameter(0)
+  %get-tuple-element.1 = f32[4,100]{1,0} get-tuple-element(%arg), index=0
+  %gemm_fusion_dot.3 = f32[4,100]{1,0} fusion(%get-tuple-element.1), kind=kCustom, calls=%x
+  %loop_add_fusion.2 = f32[4,100]{1,0} fusion(%gemm_fusion_dot.3), metadata={op_name="a/Dense_0/add"}
+  %pallas_call.5 = (f32[4,100]{1,0}, f32[4,100]{1,0}) custom-call(%loop_add_fusion.2)
+  %loop_pad_fusion.4 = f32[4,128]{1,0} fusion(%pallas_call.5), kind=kLoop, calls=%y
+  %pallas_call.6 = f32[4,100]{1,0} custom-call(%loop_pad_fusion.4)
+  ROOT %tuple.1 = (f32[4,100]{1,0}, f32[4,100]{1,0}) tuple(%pallas_call.6, %pallas_call.6)
+}
+
+ENTRY %main.9 (p: f32[4,100]) -> f32[4,100] {
+  %p = f32[4,100]{1,0} parameter(0)
+  ROOT %copy.1 = f32[4,100]{1,0} copy(%p)
+}
+"""
+
+
+def test_hlo_traffic_groups_the_loop_bodys_outputs_by_kind(tmp_path, capsys):
+    hlo_traffic = load_script("experiments/diagnose/hlo_traffic.py")
+    assert hlo_traffic.shape_bytes("(f32[5,30]{1,0}, s8[64]{0}, bf16[2])") == 5 * 30 * 4 + 64 + 4
+    computation, rows = hlo_traffic.traffic(_HLO)
+    assert computation == "region_body.7"  # the one with the Pallas calls, not ENTRY or the fused add
+    assert rows == [("gemm_fusion_dot.3", "matmul", 1600), ("loop_add_fusion.2", "bias addition", 1600),
+                    ("pallas_call.5", "Pallas kernel", 3200), ("loop_pad_fusion.4", "pad", 2048),
+                    ("pallas_call.6", "Pallas kernel", 1600)]
+    assert hlo_traffic.traffic(_HLO, "main.9")[1] == [("copy.1", "copy or layout change", 1600)]
+    path = tmp_path / "m.after_optimizations.txt"
+    path.write_text(_HLO)
+    assert hlo_traffic.main([str(path), "--min-mb", "0.002"]) == 0
+    out = capsys.readouterr().out
+    assert "| `loop_pad_fusion.4` | pad | 0.0 |" in out and "`gemm_fusion_dot.3`" not in out  # 2,048 B listed only
+    assert "| Pallas kernel | 0.0 |" in out
+    assert hlo_traffic.main([str(path), "--computation", "nope"]) == 2
+    assert "no computation 'nope'" in capsys.readouterr().err
