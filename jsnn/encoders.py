@@ -106,7 +106,8 @@ def encode_min_max(
     The currents of E9 drive LIF neurons as a constant direct current (E1 with i = I, no synaptic
     filtering), starting from v = 0; spikes and resets follow E3, E4 with the encoder's parameters.
     `kernel`: "scan" (`lax.scan`, `unroll` steps at a time) or "pallas" (one fused kernel,
-    jsnn.neuron_kernels.fused_encoder; forward only, concrete `params`), as for jsnn.neurons.lif_scan.
+    jsnn.neuron_kernels.fused_encoder; concrete `params`; forward only: a zero gradient with respect to `obs`,
+    where the scan has E6's surrogate), as for jsnn.neurons.lif_scan.
     """
     current = encoder_currents(obs, s_min, s_max, params)
     lif = params.lif()

@@ -215,11 +215,11 @@ def fused_recurrence(x: Array, k: _Constants, bias: Array | None = None, with_v:
     """x [T, ..., n] (and a bias [n] added to every step's input) -> (spikes, pre-reset voltages) for LIF,
     (voltages,) for LI, each [T, ..., n] (float32). `with_v=False` (LIF): (spikes,) alone."""
     shape = x.shape
-    bias = jnp.zeros(shape[-1:], jnp.float32) if bias is None else jnp.asarray(bias, jnp.float32)
-    if bias.shape != shape[-1:]:
-        raise ValueError(f"the bias must have shape {shape[-1:]} (the input's last axis), got {bias.shape}")
-    row = jnp.broadcast_to(bias, shape[1:]).reshape(1, -1)
     flat = jnp.asarray(x, jnp.float32).reshape(shape[0], -1)
+    if bias is None:
+        row = jnp.zeros((1, flat.shape[1]), jnp.float32)
+    else:  # [n] (checked by jsnn.neurons), repeated over the batch axes of the flattened neurons
+        row = jnp.broadcast_to(jnp.asarray(bias, jnp.float32), shape[1:]).reshape(1, -1)
     if not with_v:
         if not k.spiking:
             raise ValueError("with_v=False is for LIF layers (an LI layer's output is its voltages)")
@@ -228,11 +228,12 @@ def fused_recurrence(x: Array, k: _Constants, bias: Array | None = None, with_v:
 
 
 def fused_encoder(current: Array, t_sim: int, k: _Constants) -> Array:
-    """Encoder currents [..., n] -> spikes [t_sim, ..., n] (E10, E3, E4) as one kernel launch, forward only (the
-    encoder has no parameters; its input, the observation, is never differentiated). `k` from `constants` of
-    the encoder's LIFParameters. Besides the launch it saves, it keeps XLA from fusing the unrolled T-step chain
-    into one loop fusion that recomputes it per use: on an H200 that fusion took 364 ms per acting step
-    (BENCHMARKS.md, session 36)."""
+    """Encoder currents [..., n] -> spikes [t_sim, ..., n] (E10, E3, E4) as one kernel launch, forward only: the
+    encoder has no parameters and training never differentiates the observations, so the spikes carry a zero
+    gradient (the scan encoder, kernel="scan", has the surrogate's). `k` from `constants` of the encoder's
+    LIFParameters. Besides the launch it saves, it keeps XLA from fusing the unrolled T-step chain into one loop
+    fusion that recomputes it per use: on an H200 that fusion took 364 ms per acting step (BENCHMARKS.md, session
+    36)."""
     shape = current.shape
     flat = jax.lax.stop_gradient(jnp.asarray(current, jnp.float32)).reshape(1, -1)
     (spikes,) = _call(_encoder_kernel, (flat,), 1, k, out_steps=t_sim)

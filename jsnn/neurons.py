@@ -127,6 +127,17 @@ def _check_time_major(x: Array, who: str) -> None:
         raise ValueError(f"{who}: input must be time-major [T, ..., n] with T >= 1, got shape {x.shape}")
 
 
+def _check_bias(x: Array, bias: Array | None, who: str):
+    """A layer's bias must be [n] (x's last axis; both kernels, though the scan could broadcast more). Returns
+    the output dtype, x's promoted with the bias's, as x + bias gives."""
+    if bias is None:
+        return x.dtype
+    if x.ndim < 2 or jnp.shape(bias) != x.shape[-1:]:
+        raise ValueError(f"{who}: the bias must have shape [n] = {x.shape[-1:]} for an input [T, ..., n] of shape "
+                         f"{x.shape}, got {jnp.shape(bias)}")
+    return jnp.result_type(x, bias)
+
+
 KERNELS = ("scan", "pallas")  # how lif_scan / li_scan run the T-step recurrence
 
 
@@ -168,9 +179,10 @@ def lif_scan(
       spikes z of shape [T, ..., n] (and the voltages of the same shape if `return_voltages`).
     """
     _check_time_major(x, "lif_scan")
+    dtype = _check_bias(x, bias, "lif_scan")
     if _use_pallas(kernel):  # without return_voltages, a pass that is not differentiated writes no voltages
         outs = fused_recurrence(x, constants(params, spiking=True), bias, with_v=return_voltages)
-        return tuple(o.astype(x.dtype) for o in outs) if return_voltages else outs[0].astype(x.dtype)
+        return tuple(o.astype(dtype) for o in outs) if return_voltages else outs[0].astype(dtype)
     if bias is not None:
         x = x + bias
 
@@ -187,8 +199,9 @@ def li_scan(x: Array, params: LIParameters = LIParameters(), *, unroll: int | bo
     """Simulate a leaky-integrate layer for T steps from zero state (E1, E2, E5); returns voltages [T, ..., n].
     `unroll`, `kernel` and `bias` as in `lif_scan`."""
     _check_time_major(x, "li_scan")
+    dtype = _check_bias(x, bias, "li_scan")
     if _use_pallas(kernel):
-        return fused_recurrence(x, constants(params, spiking=False), bias)[0].astype(x.dtype)
+        return fused_recurrence(x, constants(params, spiking=False), bias)[0].astype(dtype)
     if bias is not None:
         x = x + bias
 

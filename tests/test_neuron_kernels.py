@@ -92,8 +92,16 @@ def test_kernel_adds_the_bias_as_the_scan_of_x_plus_bias(spiking):
     for g_s, g_p in zip(grads["scan"], grads["pallas"]):
         assert float(jnp.abs(g_s).max()) > 1e-3
         np.testing.assert_allclose(np.asarray(g_p), np.asarray(g_s), rtol=1e-4, atol=1e-5)
-    with pytest.raises(ValueError, match="bias must have shape"):
-        lif_scan(x[0], kernel="pallas", bias=bias[0, :5])
+    for kernel in ("scan", "pallas"):
+        with pytest.raises(ValueError, match="bias must have shape"):
+            lif_scan(x[0], kernel=kernel, bias=bias[0, :5])
+        with pytest.raises(ValueError, match="bias must have shape"):
+            li_scan(x[0], kernel=kernel, bias=bias[:, None, None, :][0])  # [1, 1, 37]: broadcastable, not [n]
+    x16 = x[0].astype(jnp.bfloat16)  # the dtype of x + bias, as the scan gives
+    assert lif_scan(x16, kernel="pallas", bias=bias[0]).dtype == (x16 + bias[0]).dtype == jnp.float32
+    assert lif_scan(x16, kernel="pallas").dtype == jnp.bfloat16
+    one_neuron = _inputs((12,))  # an input [T] (no neuron axis) still runs as before the bias
+    np.testing.assert_array_equal(np.asarray(lif_scan(one_neuron, kernel="pallas")), np.asarray(lif_scan(one_neuron)))
 
 
 def test_kernel_under_vmap_and_jit_matches_each_seed():
