@@ -90,10 +90,11 @@ class LIFLayer(nn.Module):
     def __call__(self, x: Array | tuple[Array, ...]) -> Array:
         # one matmul (per input part) for all T steps; the Pallas kernel adds the bias itself
         current, bias = TorchDense(self.features, self.weight_gain, split_bias=True)(x)
-        if not self.is_mutable_collection("diagnostics"):  # no voltages asked for: the kernel need not write them
-            return lif_scan(current, self.lif, unroll=self.unroll, kernel=self.kernel, bias=bias)
-        spikes, voltages = lif_scan(current, self.lif, return_voltages=True, unroll=self.unroll, kernel=self.kernel,
-                                    bias=bias)
+        diagnose = self.is_mutable_collection("diagnostics")  # else no voltages: the kernel need not write them
+        out = lif_scan(current, self.lif, return_voltages=diagnose, unroll=self.unroll, kernel=self.kernel, bias=bias)
+        if not diagnose:
+            return out
+        spikes, voltages = out
         self.sow("diagnostics", "rate", jnp.mean(spikes))
         self.sow("diagnostics", "window", surrogate_window_fraction(voltages, self.lif))
         return spikes

@@ -67,6 +67,17 @@ def constants(params, spiking: bool) -> _Constants:
 
 
 # ---------------------------------------------------------------------------------------------- kernels
+def _integrate(v, i, k: _Constants):
+    """E1 with the old current i (jsnn.neurons.integrate), on the kernel's compile-time constants."""
+    return v + k.dt * k.tau_mem_inv * ((k.v_leak - v) + i)
+
+
+def _fire_and_reset(v_new, k: _Constants):
+    """E3 and E4 (jsnn.neurons.fire_and_reset's values): (z, v after reset)."""
+    z = (v_new - k.v_th > 0).astype(jnp.float32)
+    return z, (1.0 - z) * v_new + z * k.v_reset
+
+
 def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants, with_v: bool = True):
     """(x [T, BLOCK], bias [1, BLOCK]) -> (z, v') [T, BLOCK] for LIF, v' [T, BLOCK] for LI; E1-E5 in jsnn.neurons'
     order, with x_t + bias the input of E5 (the layer's bias, added here instead of in a pass of its own).
@@ -76,11 +87,10 @@ def _forward_kernel(x_ref, bias_ref, *out_refs, k: _Constants, with_v: bool = Tr
     v = jnp.zeros(x_ref.shape[1:], jnp.float32)
     i = jnp.zeros_like(v)
     for t in range(steps):  # T is static: unrolled inside the one kernel
-        v_new = v + k.dt * k.tau_mem_inv * ((k.v_leak - v) + i)  # E1 (old current)
+        v_new = _integrate(v, i, k)  # E1
         i_new = i - k.dt * k.tau_syn_inv * i  # E2
         if k.spiking:
-            z = (v_new - k.v_th > 0).astype(jnp.float32)  # E3
-            v = (1.0 - z) * v_new + z * k.v_reset  # E4
+            z, v = _fire_and_reset(v_new, k)  # E3, E4
             out_refs[0][t] = z
             if with_v:
                 out_refs[1][t] = v_new
@@ -123,9 +133,7 @@ def _encoder_kernel(current_ref, z_ref, *, k: _Constants):
     current = current_ref[0]
     v = jnp.zeros_like(current)
     for t in range(z_ref.shape[0]):
-        v_new = v + k.dt * k.tau_mem_inv * ((k.v_leak - v) + current)  # E1, E10
-        z = (v_new - k.v_th > 0).astype(jnp.float32)  # E3
-        v = (1.0 - z) * v_new + z * k.v_reset  # E4
+        z, v = _fire_and_reset(_integrate(v, current, k), k)  # E1 with i = I (E10), E3, E4
         z_ref[t] = z
 
 
