@@ -8,8 +8,8 @@
 #
 # start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of
 # pallas and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update
-# takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min) a
-# one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of runs/fsddpg-hopper-seeds, which
+# takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
+# 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of runs/fsddpg-hopper-seeds, which
 # later calls carry back); else the beta A/B of BENCHMARKS.md (5 seeds, surrogate_beta=1, runs/beta1, against session
 # 37's runs/fs40) with the kernel faster for 5 seeds. The choice is kept in /tmp/jsnn-lease-choice for `continue`.
 # Every step goes through device_job.sh (wheels, compilation cache, $OUT/log.txt, artifacts.tgz).
@@ -32,14 +32,17 @@ faster() {
 
 if [[ $mode == start ]]; then
   probe="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
+  threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
+  one_seed_probe="; $probe --seeds 1 | tee /tmp/jsnn-probe1.txt"
+  [[ $threshold == 0 ]] && one_seed_probe=""
+  rm -f /tmp/jsnn-probe1.txt
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
     -q -p no:cacheprovider tests/test_neuron_kernels.py -k 'prefetch or variants or encoder' 2>&1 | tail -3 \
-    | tee /tmp/jsnn-gate.txt; $probe --seeds 1 | tee /tmp/jsnn-probe1.txt"
+    | tee /tmp/jsnn-gate.txt$one_seed_probe"
   gate=bad
   grep -q " passed" /tmp/jsnn-gate.txt && ! grep -q -E "failed|error" /tmp/jsnn-gate.txt && gate=ok
-  k1=$(faster /tmp/jsnn-probe1.txt)
-  ms1=$(ms "$k1" /tmp/jsnn-probe1.txt)
-  threshold=${JSNN_ONE_SEED_MS:-0.92}
+  k1=pallas ms1=""
+  if [[ -f /tmp/jsnn-probe1.txt ]]; then k1=$(faster /tmp/jsnn-probe1.txt); ms1=$(ms "$k1" /tmp/jsnn-probe1.txt); fi
   if [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
     echo "seed $k1" >"$choice"
   else
