@@ -11,7 +11,8 @@
 # takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else the beta A/B of BENCHMARKS.md (5 seeds,
-# surrogate_beta=1, runs/beta1, against session 37's runs/fs40) with the kernel faster for 5 seeds. The choice is kept in /tmp/jsnn-lease-choice for `continue`.
+# surrogate_beta=1, runs/beta1, against session 37's runs/fs40) with the kernel faster for 5 seeds. The choice
+# is kept in /tmp/jsnn-lease-choice for `continue`.
 # Every step goes through device_job.sh (wheels, compilation cache, $OUT/log.txt, artifacts.tgz).
 set -uo pipefail
 cd "$(dirname "$0")/.."
