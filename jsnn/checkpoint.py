@@ -27,11 +27,16 @@ class CheckpointError(RuntimeError):
     """A checkpoint is missing, incomplete or does not match the run."""
 
 
+# the modes of a file and a directory made by open() and mkdir() under the usual umask (022)
+_FILE_MODE, _DIR_MODE = 0o644, 0o755
+
+
 def atomic_write_text(path: pathlib.Path, text: str) -> None:
     """Write a file via a temporary sibling and os.replace (readers never see a half-written file)."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    os.chmod(tmp, _FILE_MODE)  # mkstemp's 0600 would outlive the rename: others could not read the run's files
     with os.fdopen(fd, "w") as f:
         f.write(text)
         f.flush()
@@ -46,6 +51,7 @@ def atomic_directory(dest: pathlib.Path):
     dest = pathlib.Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     tmp = pathlib.Path(tempfile.mkdtemp(dir=dest.parent, prefix=f".{dest.name}."))
+    os.chmod(tmp, _DIR_MODE)  # mkdtemp's 0700, likewise
     try:
         yield tmp
         if dest.exists():

@@ -250,6 +250,21 @@ def test_checkpoint_round_trip_and_shape_mismatch(tmp_path):
         restore_pytree(tmp_path / "missing", tree)
 
 
+def test_atomic_writes_leave_files_others_can_read(tmp_path):
+    """atomic_write_text and atomic_directory go through mkstemp / mkdtemp (modes 0600 / 0700); what they leave
+    must have the modes of an ordinary file and folder (0644 / 0755), or a run's metrics and checkpoints are
+    unreadable to everyone but their writer (session 38 found 0600 timing files in docs/)."""
+    import stat
+
+    from jsnn.checkpoint import atomic_directory, atomic_write_text
+
+    atomic_write_text(tmp_path / "a.json", "{}\n")
+    assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o644
+    with atomic_directory(tmp_path / "d") as d:
+        (d / "x").write_text("1")
+    assert stat.S_IMODE((tmp_path / "d").stat().st_mode) == 0o755 and (tmp_path / "d" / "x").read_text() == "1"
+
+
 def test_actor_saturation_metric():
     """actor/saturation (losses.actor_loss) is the fraction of action components beyond |a| > 0.99: ~0 at init,
     1 once the actor's output layer is scaled up so far that tanh saturates everywhere."""
