@@ -12,12 +12,15 @@
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else the beta A/B of BENCHMARKS.md (5 seeds,
 # surrogate_beta=1, runs/beta1, against session 37's runs/fs40) with the kernel faster for 5 seeds. The choice
-# is kept in /tmp/jsnn-lease-choice for `continue`.
+# is kept in /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in
+# device_job.sh.)
 # Every step goes through device_job.sh (wheels, compilation cache, $OUT/log.txt, artifacts.tgz).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 mode=${1:?usage: lease_hopper_fsddpg.sh start|continue}
-choice=/tmp/jsnn-lease-choice
+# the machine's record of this lease (choice, gate, probe tables); JSNN_LEASE_STATE for tests
+state=${JSNN_LEASE_STATE:-/tmp}
+choice=$state/jsnn-lease-choice
 out=${OUT:-/tmp/device-out}
 mkdir -p "$out"
 limit=${JSNN_TOOL_LIMIT:-600}
@@ -34,22 +37,23 @@ faster() {
 if [[ $mode == start ]]; then
   probe="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
-  one_seed_probe="; $probe --seeds 1 | tee /tmp/jsnn-probe1.txt"
+  one_seed_probe="; $probe --seeds 1 | tee $state/jsnn-probe1.txt"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f /tmp/jsnn-probe1.txt
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt"
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
     -q -p no:cacheprovider tests/test_neuron_kernels.py -k 'prefetch or variants or encoder' 2>&1 | tail -3 \
-    | tee /tmp/jsnn-gate.txt$one_seed_probe"
+    | tee $state/jsnn-gate.txt$one_seed_probe"
   gate=bad
-  grep -q " passed" /tmp/jsnn-gate.txt && ! grep -q -E "failed|error" /tmp/jsnn-gate.txt && gate=ok
+  grep -q " passed" "$state/jsnn-gate.txt" && ! grep -q -E "failed|error" "$state/jsnn-gate.txt" && gate=ok
   k1=pallas ms1=""
-  if [[ -f /tmp/jsnn-probe1.txt ]]; then k1=$(faster /tmp/jsnn-probe1.txt); ms1=$(ms "$k1" /tmp/jsnn-probe1.txt); fi
+  p1=$state/jsnn-probe1.txt
+  if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
   if [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
     echo "seed $k1" >"$choice"
   else
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=100 bash experiments/device_job.sh bash -c \
-      "$probe --seeds 5 | tee /tmp/jsnn-probe5.txt"
-    echo "beta1 $(faster /tmp/jsnn-probe5.txt)" >"$choice"
+      "$probe --seeds 5 | tee $state/jsnn-probe5.txt"
+    echo "beta1 $(faster "$state/jsnn-probe5.txt")" >"$choice"
   fi
   echo "gate: $gate; one seed: $k1 $ms1 ms (threshold $threshold); choice: $(cat "$choice")" | tee -a "$out/log.txt"
 elif [[ $mode != continue ]]; then

@@ -1,0 +1,118 @@
+"""experiments/lease_hopper_fsddpg.sh, the script a GPU lease runs (BENCHMARKS.md, "Still to measure on a GPU"),
+with a stand-in device_job.sh: the choice it makes from the kernel gate and kernel_probe.py's tables (a one-seed
+run for good with the faster kernel that passed the gate, or the beta A/B), and what it hands to reproduce.sh.
+No JAX: the stand-in answers pytest and kernel_probe.py with canned output and records the training call."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+# answers the gate and the probes from the environment (FAKE_*) and logs each call; anything else is real Python
+ROW = "| %s | sequential | default | {seeds} | %s | 1 | True | 1 / 1 / 1 |\\n"
+FAKE_PYTHON = f"""#!/usr/bin/env bash
+echo "python3 $*" >> "$CALLS"
+case "$*" in
+  *pytest*) echo "$FAKE_GATE" ;;
+  *kernel_probe*"--seeds 1"*) set -- $FAKE_MS1; printf '{ROW.format(seeds=1) * 2}' pallas $1 pallas_prefetch $2 ;;
+  *kernel_probe*"--seeds 5"*) set -- $FAKE_MS5; printf '{ROW.format(seeds=5) * 2}' pallas $1 pallas_prefetch $2 ;;
+  *) exec "$REAL_PYTHON" "$@" ;;
+esac
+"""
+# device_job.sh's stand-in: the training call is recorded with the variables it was given, not run
+FAKE_DEVICE_JOB = """#!/usr/bin/env bash
+if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
+  echo "TRAIN SEED_RUNS=${JSNN_SEED_RUNS:-} RUNS=${JSNN_RUNS:-} JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
+  exit 0
+fi
+PATH=$FAKE_BIN:$PATH "$@"
+"""
+
+
+@pytest.fixture
+def lease(tmp_path):
+    root = tmp_path / "repo"
+    (root / "experiments").mkdir(parents=True)
+    shutil.copy(REPO / "experiments" / "lease_hopper_fsddpg.sh", root / "experiments")
+    (root / "experiments" / "device_job.sh").write_text(FAKE_DEVICE_JOB)
+    fake_bin = tmp_path / "bin"
+    fake_bin.mkdir()
+    (fake_bin / "python3").write_text(FAKE_PYTHON)
+    (fake_bin / "python3").chmod(0o755)
+    # the script's own `python3 -c` runs before device_job: a real Python first on PATH
+    real_bin = tmp_path / "real"
+    real_bin.mkdir()
+    (real_bin / "python3").symlink_to(sys.executable)
+    calls = tmp_path / "calls.txt"
+    base = {"PATH": f"{real_bin}:{os.environ['PATH']}", "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
+            "CALLS": str(calls), "OUT": str(tmp_path / "out"), "JSNN_LEASE_STATE": str(tmp_path / "state"),
+            "FAKE_GATE": "9 passed in 40.1s", "FAKE_MS1": "1.15 0.80", "FAKE_MS5": "1.70 1.50"}
+    (tmp_path / "state").mkdir()
+
+    def run(mode, **env):
+        full = {**{k: v for k, v in os.environ.items() if not k.startswith("JSNN_")}, **base, **env}
+        r = subprocess.run(["bash", str(root / "experiments" / "lease_hopper_fsddpg.sh"), mode], env=full,
+                           capture_output=True, text=True, timeout=60)
+        lines = calls.read_text().splitlines() if calls.exists() else []
+        calls.unlink(missing_ok=True)
+        choice = tmp_path / "state" / "jsnn-lease-choice"
+        return r, lines, choice.read_text().strip() if choice.exists() else None
+
+    return run
+
+
+def _train_call(lines):
+    train = [x for x in lines if x.startswith("TRAIN ")]
+    assert len(train) == 1, lines
+    return train[0]
+
+
+def test_a_fast_prefetch_kernel_that_passed_the_gate_trains_one_seed_for_good(lease):
+    r, lines, choice = lease("start")
+    assert r.returncode == 0, r.stderr
+    assert choice == "seed pallas_prefetch"
+    train = _train_call(lines)
+    assert "SEED_RUNS=5 " in train and "neuron_kernel=pallas_prefetch" in train and "surrogate_beta" not in train
+    assert not any("--seeds 5" in x for x in lines)  # the 5-seed probe only for the A/B
+    job = int(train.split("JOB=")[1].split()[0])
+    assert 120 <= job <= 480
+
+
+def test_a_failed_gate_keeps_the_pallas_kernel(lease):
+    r, lines, choice = lease("start", FAKE_GATE="1 failed, 8 passed in 40.1s", FAKE_MS1="0.90 0.60")
+    assert r.returncode == 0, r.stderr
+    assert choice == "seed pallas"
+    assert "neuron_kernel=pallas " in _train_call(lines) + " "
+
+
+def test_a_slow_one_seed_update_runs_the_beta_ab_with_the_faster_5_seed_kernel(lease):
+    r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="1.60 1.70")
+    assert r.returncode == 0, r.stderr
+    assert choice == "beta1 pallas"
+    train = _train_call(lines)
+    assert "RUNS=runs/beta1 " in train and "--set surrogate_beta=1" in train and "SEED_RUNS= " in train
+
+
+def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):
+    r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0")
+    assert r.returncode == 0, r.stderr
+    assert choice == "beta1 pallas_prefetch"
+    assert not any("--seeds 1" in x for x in lines) and any("--seeds 5" in x for x in lines)
+
+
+def test_continue_needs_a_start_on_this_machine_and_time_left(lease):
+    r, _, _ = lease("continue")
+    assert r.returncode == 2 and "run start" in r.stderr
+    assert lease("start")[0].returncode == 0
+    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
+    assert r.returncode == 0 and "JOB=300 " in _train_call(lines)
+    r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="100")
+    assert r.returncode == 3 and not any(x.startswith("TRAIN") for x in lines)
+    assert lease("stop")[0].returncode == 2
