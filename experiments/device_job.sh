@@ -51,6 +51,11 @@ if [[ ! $job_seconds =~ ^[0-9]+$ || ! $limit =~ ^[0-9]+$ ]]; then
   exit 2
 fi
 cap=$((limit - 40 - SECONDS))
+if (( cap < 1 )); then  # `timeout 0` would mean no limit at all
+  echo "JSNN_TOOL_LIMIT=$limit leaves no time for the command after $SECONDS s and 40 s of packing" \
+    | tee -a "$out/log.txt"
+  exit 2
+fi
 if (( job_seconds > cap )); then
   echo "JSNN_JOB_SECONDS=$job_seconds leaves no time to pack within ${limit} s: using $cap" | tee -a "$out/log.txt"
   job_seconds=$cap

@@ -24,8 +24,11 @@ choice=$state/jsnn-lease-choice
 out=${OUT:-/tmp/device-out}
 mkdir -p "$out"
 limit=${JSNN_TOOL_LIMIT:-600}
-# ms per update of kernel $1 in kernel_probe.py's table $2 (empty if it failed or is missing)
-ms() { awk -F'|' -v k="$1" '{g=$2; gsub(/ /, "", g); m=$6; gsub(/ /, "", m)} g == k && m ~ /^[0-9.]+$/ {print m}' "$2"; }
+# ms per update of kernel $1 in kernel_probe.py's table $2 (empty if it failed, its loss was not finite, or no table)
+ms() {
+  awk -F'|' -v k="$1" '{g=$2; m=$6; f=$8; gsub(/ /, "", g); gsub(/ /, "", m); gsub(/ /, "", f)}
+    g == k && m ~ /^[0-9.]+$/ && f == "True" {print m}' "$2" 2>/dev/null
+}
 # the faster of pallas and pallas_prefetch in table $1, prefetch only if the gate passed
 faster() {
   local a b
@@ -37,14 +40,20 @@ faster() {
 if [[ $mode == start ]]; then
   probe="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
-  one_seed_probe="; $probe --seeds 1 | tee $state/jsnn-probe1.txt"
+  one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
   rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt"
+  # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
+  gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
-    -q -p no:cacheprovider tests/test_neuron_kernels.py -k 'prefetch or variants or encoder' 2>&1 | tail -3 \
-    | tee $state/jsnn-gate.txt$one_seed_probe"
+    -q -p no:cacheprovider tests/test_neuron_kernels.py -k 'prefetch or variants or encoder' >$gate_log 2>&1; \
+    tail -1 $gate_log | tee $gate_line$one_seed_probe"
+  rc=$?
+  # 1, 2: device_job stopped before the command (the wheels did not install; a bad limit): nothing to train with
+  (( rc == 1 || rc == 2 )) && { echo "device_job.sh failed (exit $rc): see log.txt" | tee -a "$out/log.txt"; exit 1; }
   gate=bad
-  grep -q " passed" "$state/jsnn-gate.txt" && ! grep -q -E "failed|error" "$state/jsnn-gate.txt" && gate=ok
+  summary=$(tail -1 "$state/jsnn-gate.txt" 2>/dev/null)
+  [[ $summary =~ [0-9]+\ passed && ! $summary =~ [0-9]+\ (failed|error) ]] && gate=ok
   k1=pallas ms1=""
   p1=$state/jsnn-probe1.txt
   if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
@@ -52,7 +61,7 @@ if [[ $mode == start ]]; then
     echo "seed $k1" >"$choice"
   else
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=100 bash experiments/device_job.sh bash -c \
-      "$probe --seeds 5 | tee $state/jsnn-probe5.txt"
+      "$probe --seeds 5 | tee $(printf %q "$state/jsnn-probe5.txt")"
     echo "beta1 $(faster "$state/jsnn-probe5.txt")" >"$choice"
   fi
   echo "gate: $gate; one seed: $k1 $ms1 ms (threshold $threshold); choice: $(cat "$choice")" | tee -a "$out/log.txt"
@@ -61,11 +70,16 @@ elif [[ $mode != continue ]]; then
 fi
 [[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start)" >&2; exit 2; }
 read -r what kernel <"$choice"
-# what is left of this call for training: the tool's limit, minus what start used, minus 40 s for packing
+# what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause
+# after the SIGTERM (last chunk, evaluation, checkpoint), the 15-s kill and the packing (session 37: a 215-s job took
+# 270 s; a 540-s one ran past 600)
 left=$((limit - SECONDS))
 job=${JSNN_JOB_SECONDS:-480}
-(( job > left - 40 )) && job=$((left - 40))
-(( job < 120 )) && { echo "only $left s left in this call: no training started" | tee -a "$out/log.txt"; exit 3; }
+(( job > left - 120 )) && job=$((left - 120))
+# reproduce.sh starts a run only with 3 minutes left (resumed: 1.5) of its budget, the job less 60 s (below)
+need=150
+[[ $mode == start ]] && need=240
+(( job < need )) && { echo "only $left s left in this call: no training started" | tee -a "$out/log.txt"; exit 3; }
 # reproduce.sh's minutes: train.py pauses itself ~60 s before device_job's timeout (last chunk, evaluation, checkpoint)
 minutes=$(python3 -c "print(round(($job - 60) / 60, 2))")
 common=(--set envs_per_seed=40 --set early_steps=10000 --set "neuron_kernel=$kernel")

@@ -16,13 +16,14 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parent.parent
 
 # answers the gate and the probes from the environment (FAKE_*) and logs each call; anything else is real Python
-ROW = "| %s | sequential | default | {seeds} | %s | 1 | True | 1 / 1 / 1 |\\n"
+ROW = "| %s | sequential | default | n | %s | 1 | %s | 1 / 1 / 1 |\\n"  # kernel_probe.py's row
 FAKE_PYTHON = f"""#!/usr/bin/env bash
 echo "python3 $*" >> "$CALLS"
+table() {{ set -- $1; printf '{ROW * 2}' pallas "$1" True pallas_prefetch "$2" "$FAKE_FINITE"; }}
 case "$*" in
   *pytest*) echo "$FAKE_GATE" ;;
-  *kernel_probe*"--seeds 1"*) set -- $FAKE_MS1; printf '{ROW.format(seeds=1) * 2}' pallas $1 pallas_prefetch $2 ;;
-  *kernel_probe*"--seeds 5"*) set -- $FAKE_MS5; printf '{ROW.format(seeds=5) * 2}' pallas $1 pallas_prefetch $2 ;;
+  *kernel_probe*"--seeds 1"*) table "$FAKE_MS1" ;;
+  *kernel_probe*"--seeds 5"*) table "$FAKE_MS5" ;;
   *) exec "$REAL_PYTHON" "$@" ;;
 esac
 """
@@ -53,7 +54,8 @@ def lease(tmp_path):
     calls = tmp_path / "calls.txt"
     base = {"PATH": f"{real_bin}:{os.environ['PATH']}", "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
             "CALLS": str(calls), "OUT": str(tmp_path / "out"), "JSNN_LEASE_STATE": str(tmp_path / "state"),
-            "FAKE_GATE": "9 passed in 40.1s", "FAKE_MS1": "1.15 0.80", "FAKE_MS5": "1.70 1.50"}
+            "FAKE_GATE": "9 passed, 17 deselected, 92 warnings in 40.1s", "FAKE_MS1": "1.15 0.80",
+            "FAKE_MS5": "1.70 1.50", "FAKE_FINITE": "True"}
     (tmp_path / "state").mkdir()
 
     def run(mode, **env):
@@ -82,11 +84,21 @@ def test_a_fast_prefetch_kernel_that_passed_the_gate_trains_one_seed_for_good(le
     assert "SEED_RUNS=5 " in train and "neuron_kernel=pallas_prefetch" in train and "surrogate_beta" not in train
     assert not any("--seeds 5" in x for x in lines)  # the 5-seed probe only for the A/B
     job = int(train.split("JOB=")[1].split()[0])
-    assert 120 <= job <= 480
+    assert job == 480  # the stand-in took no time, so the default; a shorter tool limit leaves 120 s for the pause
+    r, lines, _ = lease("start", JSNN_TOOL_LIMIT="500")
+    assert r.returncode == 0 and 370 <= int(_train_call(lines).split("JOB=")[1].split()[0]) <= 380
+
+
+def test_pallas_is_kept_where_it_is_faster_or_prefetch_has_no_finite_loss(lease):
+    assert lease("start", FAKE_MS1="0.80 0.85")[2] == "seed pallas"
+    assert lease("start", FAKE_MS1="0.85 0.60", FAKE_FINITE="False")[2] == "seed pallas"
 
 
 def test_a_failed_gate_keeps_the_pallas_kernel(lease):
     r, lines, choice = lease("start", FAKE_GATE="1 failed, 8 passed in 40.1s", FAKE_MS1="0.90 0.60")
+    assert r.returncode == 0, r.stderr
+    assert choice == "seed pallas"
+    r, lines, choice = lease("start", FAKE_GATE="8 passed, 1 error in 40.1s", FAKE_MS1="0.90 0.60")
     assert r.returncode == 0, r.stderr
     assert choice == "seed pallas"
     assert "neuron_kernel=pallas " in _train_call(lines) + " "
