@@ -220,9 +220,6 @@ def main(argv=None, agents=None):
                             "batched_env_steps_per_s": batched_steps / max(g.seconds, 1e-9)}
             # written after every experiment, so that a run stopped part way keeps the timings it has
             atomic_write_text(timing_file, json.dumps(timing, indent=2) + "\n")
-            print(f"{e.id}: {g.seconds:.1f} s{' (compiled)' if args.time_twice else ' (compilation included)'}, "
-                  f"batch {g.batch} x {g.num_chunks} chunk(s), {timing[e.id]['live_env_steps_per_s']:,.0f} live "
-                  f"env-steps/s ({timing[e.id]['batched_env_steps_per_s']:,.0f} batched)", flush=True)
             if args.gymnasium:
                 rows = rb.gymnasium_spot_check(e, env, robot_agents, res.conditions, g, mags, seed=args.seed,
                                                points=args.gymnasium_points, episodes=args.gymnasium_episodes,

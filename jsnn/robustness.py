@@ -959,7 +959,7 @@ def run_experiment(exp: Experiment, env, agents: Sequence[EvalAgent], magnitudes
     log(f"{exp.id}: {len(conds)} conditions x {sum(a.num_seeds for a in agents)} models x {exp.episodes} "
         f"episodes, {grid.num_chunks} chunk(s) of {grid.batch} envs, {grid.seconds:.1f} s"
         f"{' (with compile)' if timing_repeat <= 1 else ''}, "
-        f"{steps} live env steps -> {csv_path}")
+        f"{steps} live env steps ({steps / max(grid.seconds, 1e-9):,.0f}/s) -> {csv_path}")
     for name in grid.agents:
         ref = grid.returns[name][:, 0].mean()
         worst = min((r for r in summ if r["agent"] == name),
