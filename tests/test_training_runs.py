@@ -209,6 +209,20 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert (after.hits - before.hits, after.misses) == (2, before.misses)
 
 
+def test_the_evaluation_cadence_leaves_the_training_numbers_alone(tmp_path):
+    """eval_group only batches the evaluations (README, "Training"): evaluating every chunk or every third gives
+    the same training draws, losses and evaluations (RESULTS.md, "FS-DDPG on HalfCheetah", asks it)."""
+    rows = {}
+    for group in (1, 3):
+        cfg = _pendulum_config(eval_group=group, seeds=1)
+        train_run(cfg, tmp_path / f"g{group}", progress=False, tensorboard=False, checkpoint_minutes=1e6)
+        rows[group] = list(csv.DictReader((tmp_path / f"g{group}" / "metrics.csv").open()))
+    assert len(rows[1]) == len(rows[3]) == 3
+    for a, b in zip(rows[1], rows[3], strict=True):
+        for k in ("step", "train_return", "critic_loss", "actor_loss", "q_mean", "eval_return_mean"):
+            assert float(a[k]) == float(b[k]), (a["step"], k)
+
+
 def test_run_lock_admits_one_holder_and_notices_a_replaced_directory(tmp_path):
     """RunLock (train_run's): a second holder is refused, naming the first one's pid; released (however the run
     ended) it can be taken again; check() fails once the directory was removed and made again. prepare_run_dir
