@@ -209,15 +209,14 @@ def main(argv=None, agents=None):
                                         independent_conditions=args.independent_conditions,
                                         make_figures=not args.no_figures, timing_repeat=2 if args.time_twice else 1)
             g = res.grid
-            batched_steps = g.batched_env_steps
             timing[e.id] = {"seconds": g.seconds, "timed_after_compile": bool(args.time_twice),
                             "solver_iterations": env.solver_iterations, "ls_iterations": env.ls_iterations,
                             "conditions": len(res.conditions), "models": sum(a.num_seeds for a in robot_agents),
                             "episodes": e.episodes, "episode_length": e.episode_length, "batch": g.batch,
                             "chunks": g.num_chunks, "live_env_steps": res.env_steps,
-                            "batched_env_steps": batched_steps,
-                            "live_env_steps_per_s": res.env_steps / max(g.seconds, 1e-9),
-                            "batched_env_steps_per_s": batched_steps / max(g.seconds, 1e-9)}
+                            "batched_env_steps": g.batched_env_steps,
+                            "live_env_steps_per_s": g.steps_per_s(res.env_steps),
+                            "batched_env_steps_per_s": g.steps_per_s(g.batched_env_steps)}
             # written after every experiment, so that a run stopped part way keeps the timings it has
             atomic_write_text(timing_file, json.dumps(timing, indent=2) + "\n")
             if args.gymnasium:

@@ -603,6 +603,10 @@ class GridResult:
     def live_env_steps(self) -> int:
         return int(sum(int(v.sum()) for v in self.lengths.values()))
 
+    def steps_per_s(self, steps: int) -> float:
+        """``steps`` (live or batched env steps) over the grid's wall-clock ``seconds``."""
+        return steps / max(self.seconds, 1e-9)
+
     @property
     def agents(self) -> list[str]:
         return list(self.returns)
@@ -959,7 +963,7 @@ def run_experiment(exp: Experiment, env, agents: Sequence[EvalAgent], magnitudes
     log(f"{exp.id}: {len(conds)} conditions x {sum(a.num_seeds for a in agents)} models x {exp.episodes} "
         f"episodes, {grid.num_chunks} chunk(s) of {grid.batch} envs, {grid.seconds:.1f} s"
         f"{' (with compile)' if timing_repeat <= 1 else ''}, "
-        f"{steps} live env steps ({steps / max(grid.seconds, 1e-9):,.0f}/s) -> {csv_path}")
+        f"{steps} live env steps ({grid.steps_per_s(steps):,.0f}/s) -> {csv_path}")
     for name in grid.agents:
         ref = grid.returns[name][:, 0].mean()
         worst = min((r for r in summ if r["agent"] == name),
