@@ -84,7 +84,11 @@ def test_a_fast_prefetch_kernel_that_passed_the_gate_trains_one_seed_for_good(le
     assert "SEED_RUNS=5 " in train and "neuron_kernel=pallas_prefetch" in train and "surrogate_beta" not in train
     assert not any("--seeds 5" in x for x in lines)  # the 5-seed probe only for the A/B
     job = int(train.split("JOB=")[1].split()[0])
-    assert job == 480  # the stand-in took no time, so the default; a shorter tool limit leaves 120 s for the pause
+    # the default tool limit (600 s) leaves 480 s less what start took (a second or two on a slow CI machine)
+    assert 470 <= job <= 480
+    r, lines, _ = lease("start", JSNN_TOOL_LIMIT="5000")
+    assert r.returncode == 0 and int(_train_call(lines).split("JOB=")[1].split()[0]) == 480  # a long limit: default
+    # a shorter tool limit leaves 120 s for the pause
     r, lines, _ = lease("start", JSNN_TOOL_LIMIT="500")
     assert r.returncode == 0 and 370 <= int(_train_call(lines).split("JOB=")[1].split()[0]) <= 380
 
