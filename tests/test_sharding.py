@@ -66,7 +66,12 @@ def test_training_sharded_equals_one_device(quick):
     assert info["devices"] == DEVICES
     ref, sharded = _npz(out / "train_ref.npz"), _npz(out / "train_sharded.npz")
     assert len(ref) > 10  # actor and critic leaves, metrics, replay contents
-    _assert_same(ref, sharded)
+    # training carries the per-device kernels' ulps furthest into the actor (its gradient comes through the critic):
+    # 3.3e-6 of the layer's scale on an AMD EPYC (session 40), 1.3e-6 past the 1e-6 default; so the MJX check's 1e-5
+    _assert_same(ref, sharded, rtol=1e-5, atol=1e-6)
+    # which still tells seeds apart: a swapped or shared seed lane would be off by far more than that
+    kernel = ref["actor['TorchDense_1']['Dense_0']['kernel']"]
+    assert np.max(np.abs(kernel[0] - kernel[1])) > 1e3 * 1e-5 * np.max(np.abs(kernel))
     assert np.all(np.isfinite(ref["metric/['critic_loss']"]))  # the second chunk learned
 
 
