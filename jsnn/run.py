@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jsnn import config as config_lib
-from jsnn import sharding
+from jsnn import provenance, sharding
 from jsnn.agents import check_bounds, make_agent
 from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
@@ -335,6 +335,11 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
         pending = _pending_from_host(host.pop("pending", []), restored.get("pending_actor"))
+    now = provenance.numerics(1 if mesh is None else mesh.size)
+    host["numerics"], change = provenance.extend(host.get("numerics", []), now, host["steps"])
+    if change:
+        print(f"resuming step {host['steps']} under other numerics than its checkpoint's ({'; '.join(change)}): the"
+              " run goes on correctly, but no longer bit for bit as it would have (jsnn/provenance.py)")
 
     writer = _tensorboard(out) if tensorboard else None
     bar = _progress(config.total_steps, host["steps"]) if progress else None
@@ -520,7 +525,7 @@ def _write_best_models(out: pathlib.Path, best_actor, seeds: int) -> None:
 def _write_progress(out: pathlib.Path, config: TrainConfig, host: dict[str, Any]) -> None:
     info = {"steps": host["steps"], "total_steps": config.total_steps, "wall_seconds": host["wall_seconds"],
             "device": jax.devices()[0].device_kind, "best_step": host["best_step"],
-            "best_eval_return": host["best_return"]}
+            "best_eval_return": host["best_return"], "numerics": host["numerics"]}
     atomic_write_text(out / PROGRESS_FILE, json.dumps(info, indent=2) + "\n")
 
 
@@ -559,6 +564,7 @@ def finalize_run(out_dir: str | pathlib.Path) -> dict[str, Any]:
     if (out / PROGRESS_FILE).is_file():
         progress = json.loads((out / PROGRESS_FILE).read_text())
         host["wall_seconds"], device = progress["wall_seconds"], progress["device"]
+        host["numerics"] = progress.get("numerics")  # how it trained (absent from runs before session 40)
     final = _final_evaluation(config, models_evaluator(models), models.actor_params, host, out,
                               extra={"steps_trained": steps, "training_device": device})
     return final
@@ -594,7 +600,7 @@ def _final_evaluation(config, evaluate, best_actor, host, out: pathlib.Path,
         "returns": returns.tolist(), "lengths": res.length.tolist(),
         "best_step": host["best_step"], "best_eval_return": host["best_return"],
         "wall_seconds": host["wall_seconds"], "device": jax.devices()[0].device_kind,
-        **(extra or {}),
+        "numerics": host.get("numerics"), **(extra or {}),
     }
     stats = {k: np.asarray(v) for k, v in summarise_bounds(res).items()}
     if config.algo == "ddpg":
@@ -746,7 +752,7 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
         merged_final.update(mean=float(returns.mean()), std=float(returns.std()),
                             wall_seconds=_sum_or_none(f.get("wall_seconds") for f in finals),
                             device=finals[0].get("device"), merged_runs=len(runs))
-        for key in ("steps_trained", "training_device"):
+        for key in ("steps_trained", "training_device", "numerics"):  # per run
             if any(key in f for f in finals):
                 merged_final[key] = [f.get(key) for f in finals]
         merged_config = configs[0].replace(seeds=k, seed=min(seeds))

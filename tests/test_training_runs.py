@@ -144,11 +144,11 @@ def test_resume_across_the_early_phase_gives_the_uninterrupted_numbers(tmp_path)
             assert float(a[k]) == pytest.approx(float(b[k]), rel=1e-5, abs=1e-6), k
 
 
-def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monkeypatch):
+def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monkeypatch, capsys):
     """Groups that outlast checkpoint_minutes (the CPU's one-env layout) checkpoint between chunks, with the
     snapshots awaiting evaluation; killed there, the run resumes from that chunk and evaluates its groups exactly
     as the uninterrupted run does. Also: run-directory safety (nothing to resume, no overwrite without --resume,
-    a changed config refused before compiling) and finalize."""
+    a changed config refused before compiling), a resume under other numerics named (jsnn.provenance), finalize."""
     import jsnn.run as run_lib
 
     cfg = _pendulum_config(eval_group=3, seeds=1)
@@ -171,14 +171,27 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert chunks == [1000, 2000, 3000] and not (part / "metrics.csv").exists()  # no group was evaluated
     host = json.loads((part / "checkpoints" / "step_000002000" / "host.json").read_text())
     assert host["steps"] == 2000 and [e["step"] for e in host["pending"]] == [1000, 2000]
+    (trained_under,) = host["numerics"]  # what decided the rounding, from step 0
+    assert trained_under["from_step"] == 0 and trained_under["platform"] == "cpu" and trained_under["devices"] == 1
+    # as if another machine had trained the first 2000 steps: the resume says what differs, and the run records it
+    host["numerics"] = [{**trained_under, "device_kind": "another CPU", "cpu_isa": "sse2"}]
+    (part / "checkpoints" / "step_000002000" / "host.json").write_text(json.dumps(host))
     with pytest.raises(RunDirError, match="--resume"):
         train_run(cfg, part, progress=False, tensorboard=False)
     with pytest.raises(RunDirError, match="batch_size"):  # refused before anything compiles
         train_run(cfg.replace(batch_size=8), part, progress=False, tensorboard=False, resume=True)
     with RunLock(part), pytest.raises(RunDirError, match="in use by another training process"):
         train_run(cfg, part, progress=False, tensorboard=False, resume=True)  # one process per directory
+    capsys.readouterr()
     resumed = train_run(cfg, part, progress=False, tensorboard=False, resume=True)
     assert resumed.finished
+    note = [line for line in capsys.readouterr().out.splitlines() if "other numerics" in line]
+    assert len(note) == 1 and "resuming step 2000" in note[0], note
+    assert f"cpu_isa: sse2 -> {trained_under['cpu_isa']}" in note[0] and "device_kind: another CPU -> cpu" in note[0]
+    segments = resumed.final_eval["numerics"]
+    assert [x["from_step"] for x in segments] == [0, 2000] and segments[1] == trained_under | {"from_step": 2000}
+    assert json.loads((part / "progress.json").read_text())["numerics"] == segments
+    assert full.final_eval["numerics"] == [trained_under]  # one machine throughout: one segment
     np.testing.assert_allclose(resumed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
     rows_full = list(csv.DictReader((tmp_path / "full" / "metrics.csv").open()))
     rows_part = list(csv.DictReader((part / "metrics.csv").open()))
@@ -582,6 +595,7 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     final = json.loads((merged / "final_eval.json").read_text())
     returns = ra.final_eval["returns"] + final_b["returns"]
     assert final["returns"] == returns and final["merged_runs"] == 2
+    assert final["numerics"] == [ra.final_eval["numerics"]] * 2  # how each run trained, in the order given
     assert final["mean"] == pytest.approx(float(np.mean(returns))) and final["std"] == pytest.approx(np.std(returns))
     models = load_models(merged)
     assert models.seed_ids == (0, 1) and models.config.seeds == 2
