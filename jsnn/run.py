@@ -258,7 +258,8 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
 
     Stops cleanly once `max_minutes` have passed (checked after every chunk: the snapshots not yet evaluated are
     evaluated, then a checkpoint is written); `resume=True` continues from the last
-    checkpoint and gives the same numbers as an uninterrupted run.
+    checkpoint and gives the same numbers as an uninterrupted run on the same kind of machine (elsewhere it says
+    so: `jsnn.provenance`; the run's `numerics` list every stretch of steps trained under other settings).
 
     Metrics, curves and each seed's best model are written after every evaluation group; the full training state
     (with the replay buffer, the expensive part) is checkpointed after the first group, then once
