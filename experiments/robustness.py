@@ -10,7 +10,7 @@ compiled program per experiment, and writes to --out (results/robustness/):
     <id>.png            return over c, absolute and relative, shaded std over seeds, one line per agent
     <id>_heatmap.png    impulse grids: p x c heatmaps, absolute and relative, both agents side by side
     magnitudes_<robot>.json   E19 magnitudes M from the DDPG models' unperturbed rollouts (cached)
-    timing.json         seconds, batch and env-steps/s per experiment
+    timing.json         seconds, batch, env-steps/s and the device (`numerics`) per experiment
 
 Experiments: `--experiment all` (SPEC's table), `--list`, ids of the registry; add your own with
 `--experiments-file FILE.yaml` (see experiments/configs/robustness_experiments.yaml) or
@@ -148,6 +148,7 @@ def main(argv=None, agents=None):
     """CLI entry. `agents` ({robot: [EvalAgent]}) replaces loading models from disk (tests, notebooks)."""
     import numpy as np
 
+    from jsnn import provenance
     from jsnn import robustness as rb
     from jsnn.checkpoint import atomic_write_text
 
@@ -216,7 +217,8 @@ def main(argv=None, agents=None):
                             "chunks": g.num_chunks, "live_env_steps": res.env_steps,
                             "batched_env_steps": g.batched_env_steps,
                             "live_env_steps_per_s": g.steps_per_s(res.env_steps),
-                            "batched_env_steps_per_s": g.steps_per_s(g.batched_env_steps)}
+                            "batched_env_steps_per_s": g.steps_per_s(g.batched_env_steps),
+                            "numerics": provenance.numerics(g.devices)}  # the device (the card) and versions
             # written after every experiment, so that a run stopped part way keeps the timings it has
             atomic_write_text(timing_file, json.dumps(timing, indent=2) + "\n")
             if args.gymnasium:

@@ -598,6 +598,7 @@ class GridResult:
     steps_run: Optional[dict[str, np.ndarray]] = None  # [S_a, G, E]
     trace: Optional[dict[str, dict[str, np.ndarray]]] = None
     batched_env_steps: int = 0  # environment steps the program executed (dead lanes and padding included)
+    devices: int = 1  # the devices the conditions were sharded over
 
     @property
     def live_env_steps(self) -> int:
@@ -707,7 +708,7 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
             tr[a.name] = {k: out[k][:, sl, :G] for k in ("true_obs", "seen_obs")}
         l0 += a.num_seeds
     return GridResult(returns, lengths, {a.name: a.seed_ids for a in agents}, chunk, D * n, lanes * chunk * E,
-                      seconds, nsum, steps, tr, batched_steps)
+                      seconds, nsum, steps, tr, batched_steps, D)
 
 
 # ---------------------------------------------------------------------------------------------- magnitudes

@@ -336,7 +336,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
         pending = _pending_from_host(host.pop("pending", []), restored.get("pending_actor"))
-    now = provenance.numerics(1 if mesh is None else mesh.size)
+    now = provenance.numerics(sharding.mesh_size(mesh))
     host["numerics"], change = provenance.extend(host.get("numerics", []), now, host["steps"])
     if change:
         print(f"resuming step {host['steps']} under other numerics than its checkpoint's ({'; '.join(change)}): the"

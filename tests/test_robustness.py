@@ -95,6 +95,8 @@ def test_end_to_end_csv_schema_and_figures(run1):
     assert np.any(g.noise_sum["ddpg"][:, 2] != 0) and np.all(g.noise_sum["ddpg"][:, :2] == 0)
     timing = json.loads((out / "timing.json").read_text())
     assert timing["tiny-awgn"]["live_env_steps"] == sum(int(v.sum()) for v in g.lengths.values())
+    assert timing["tiny-awgn"]["numerics"]["device_kind"] == jax.devices()[0].device_kind  # which card timed it
+    assert timing["tiny-awgn"]["numerics"]["devices"] == g.devices == 1
 
 
 def test_gymnasium_spot_check(run1):
