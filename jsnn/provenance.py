@@ -2,10 +2,11 @@
 
 A run resumed on the machine that trained it gives the uninterrupted run's numbers bit for bit (`jsnn.run`). On
 another one it goes on correctly, but not bit for bit: XLA compiles for the device it finds (on a CPU for the host's
-vector instructions: the same HalfCheetah steps under random actions give training returns of -283.5, -270.5 and
--256.6 with AVX2 + FMA, AVX and SSE4.2, RESULTS.md, "Numbers across machines"), the seeds' sharding changes the
-per-device batch, and training carries such rounding differences far. A run's `numerics` is the list of the
-settings it trained under, each with the step it started from.
+processor and its vector instructions: the same HalfCheetah steps under random actions give training returns of
+-283.5, -270.5 and -256.6 with AVX2 + FMA, AVX and SSE4.2 on one processor, and -258.8 under AVX2 on another one,
+RESULTS.md, "Numbers across machines"), the seeds' sharding changes the per-device batch, and training carries
+such rounding differences far. A run's `numerics` is the list of the settings it trained under, each with the step
+it started from.
 """
 
 from __future__ import annotations
@@ -21,25 +22,49 @@ import jaxlib
 _CPU_ISA = ("avx512f", "avx2", "fma", "avx", "sse4_2")
 
 
-def _cpu_isa(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> str:
-    """The host's vector extensions among _CPU_ISA, e.g. 'avx2+fma+avx+sse4_2'; 'unknown' off Linux or x86."""
+def _first_cpu(cpuinfo: pathlib.Path) -> dict[str, str]:
+    """The first processor's 'key: value' lines of /proc/cpuinfo (empty off Linux)."""
     try:
         text = cpuinfo.read_text()
     except OSError:
-        return "unknown"
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+        return {}
+    fields: dict[str, str] = {}
+    for line in text.split("\n\n", 1)[0].splitlines():
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def _cpu_isa(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> str:
+    """The host's vector extensions among _CPU_ISA, e.g. 'avx2+fma+avx+sse4_2'; 'unknown' off Linux or x86."""
+    flags = _first_cpu(cpuinfo).get("flags", "").split()
     return "+".join(f for f in _CPU_ISA if f in flags) or "unknown"
+
+
+def _cpu_model(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> str:
+    """The host processor's name and x86 family/model/stepping, e.g. 'AMD EPYC (AuthenticAMD 26/2/1)'; 'unknown'
+    where /proc/cpuinfo does not say. XLA tunes its CPU code for the processor, not only for its extensions: with
+    the extensions pinned (`--xla_cpu_max_isa`), two processors still round differently (RESULTS.md, "Numbers
+    across machines")."""
+    fields = _first_cpu(cpuinfo)
+    name = fields.get("model name") or fields.get("Model") or fields.get("CPU part")
+    if not name:
+        return "unknown"
+    ids = [fields[k] for k in ("vendor_id", "cpu family", "model", "stepping") if k in fields]
+    return f"{name} ({ids[0]} {'/'.join(ids[1:])})" if len(ids) == 4 else name
 
 
 def numerics(devices: int = 1) -> dict[str, Any]:
     """The settings that decide this process's float rounding: JAX and jaxlib versions, the backend, the first
     device's kind, how many devices the seeds are sharded over, XLA_FLAGS where set, and on a CPU its vector
-    extensions (the GPU programs do not depend on the host's)."""
+    extensions and the processor (the GPU programs do not depend on the host's)."""
     platform = jax.default_backend()
     info = {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "platform": platform,
             "device_kind": jax.devices()[0].device_kind, "devices": int(devices)}
     if platform == "cpu":
         info["cpu_isa"] = _cpu_isa()
+        info["cpu_model"] = _cpu_model()
     if os.environ.get("XLA_FLAGS"):
         info["xla_flags"] = os.environ["XLA_FLAGS"]
     return info

@@ -19,12 +19,27 @@ def test_cpu_isa_lists_the_hosts_vector_extensions_widest_first(tmp_path):
     assert provenance._cpu_isa(tmp_path / "absent") == "unknown"
 
 
+def test_cpu_model_names_the_first_processor_and_its_family_model_stepping(tmp_path):
+    info = tmp_path / "cpuinfo"
+    block = ("processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: {}\nmodel\t\t: 2\n"
+             "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu avx2\n")
+    info.write_text(block.format(0, 26) + "\n" + block.format(1, 23))  # only the first processor counts
+    assert provenance._cpu_model(info) == "AMD EPYC (AuthenticAMD 26/2/1)"
+    info.write_text(block.format(0, 23))
+    assert provenance._cpu_model(info) == "AMD EPYC (AuthenticAMD 23/2/1)"  # another family: another processor
+    info.write_text("processor\t: 0\nBogoMIPS\t: 50.00\nModel\t\t: Raspberry Pi 4 Model B Rev 1.4\n")
+    assert provenance._cpu_model(info) == "Raspberry Pi 4 Model B Rev 1.4"
+    info.write_text("processor\t: 0\nflags\t: fpu\n")
+    assert provenance._cpu_model(info) == "unknown"
+    assert provenance._cpu_model(tmp_path / "absent") == "unknown"
+
+
 def test_numerics_names_versions_backend_devices_and_the_cpus_isa(monkeypatch):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     now = provenance.numerics(devices=4)
     assert now["jax"] == jax.__version__ and now["platform"] == jax.default_backend() == "cpu"
     assert now["devices"] == 4 and now["device_kind"] == jax.devices()[0].device_kind
-    assert "cpu_isa" in now and "xla_flags" not in now
+    assert "cpu_isa" in now and "cpu_model" in now and "xla_flags" not in now
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX")
     assert provenance.numerics()["xla_flags"] == "--xla_cpu_max_isa=AVX"
 
