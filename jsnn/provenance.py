@@ -22,36 +22,36 @@ import jaxlib
 _CPU_ISA = ("avx512f", "avx2", "fma", "avx", "sse4_2")
 
 
-def _first_cpu(cpuinfo: pathlib.Path) -> dict[str, str]:
-    """The first processor's 'key: value' lines of /proc/cpuinfo (empty off Linux)."""
+def _cpuinfo(path: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> dict[str, str]:
+    """/proc/cpuinfo's fields, each as the first processor gives it; fields only later lines give (an ARM board's
+    trailing 'Model') as they give them. Empty off Linux."""
     try:
-        text = cpuinfo.read_text()
+        text = path.read_text()
     except OSError:
         return {}
     fields: dict[str, str] = {}
-    for line in text.split("\n\n", 1)[0].splitlines():
+    for line in text.splitlines():
         key, sep, value = line.partition(":")
         if sep:
             fields.setdefault(key.strip(), value.strip())
     return fields
 
 
-def _cpu_isa(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> str:
+def _cpu_isa(cpuinfo: dict[str, str]) -> str:
     """The host's vector extensions among _CPU_ISA, e.g. 'avx2+fma+avx+sse4_2'; 'unknown' off Linux or x86."""
-    flags = _first_cpu(cpuinfo).get("flags", "").split()
+    flags = cpuinfo.get("flags", "").split()
     return "+".join(f for f in _CPU_ISA if f in flags) or "unknown"
 
 
-def _cpu_model(cpuinfo: pathlib.Path = pathlib.Path("/proc/cpuinfo")) -> str:
+def _cpu_model(cpuinfo: dict[str, str]) -> str:
     """The host processor's name and x86 family/model/stepping, e.g. 'AMD EPYC (AuthenticAMD 26/2/1)'; 'unknown'
     where /proc/cpuinfo does not say. XLA tunes its CPU code for the processor, not only for its extensions: with
     the extensions pinned (`--xla_cpu_max_isa`), two processors still round differently (RESULTS.md, "Numbers
     across machines")."""
-    fields = _first_cpu(cpuinfo)
-    name = fields.get("model name") or fields.get("Model") or fields.get("CPU part")
+    name = cpuinfo.get("model name") or cpuinfo.get("Model") or cpuinfo.get("CPU part")
     if not name:
         return "unknown"
-    ids = [fields[k] for k in ("vendor_id", "cpu family", "model", "stepping") if k in fields]
+    ids = [cpuinfo[k] for k in ("vendor_id", "cpu family", "model", "stepping") if k in cpuinfo]
     return f"{name} ({ids[0]} {'/'.join(ids[1:])})" if len(ids) == 4 else name
 
 
@@ -63,8 +63,9 @@ def numerics(devices: int = 1) -> dict[str, Any]:
     info = {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "platform": platform,
             "device_kind": jax.devices()[0].device_kind, "devices": int(devices)}
     if platform == "cpu":
-        info["cpu_isa"] = _cpu_isa()
-        info["cpu_model"] = _cpu_model()
+        cpuinfo = _cpuinfo()
+        info["cpu_isa"] = _cpu_isa(cpuinfo)
+        info["cpu_model"] = _cpu_model(cpuinfo)
     if os.environ.get("XLA_FLAGS"):
         info["xla_flags"] = os.environ["XLA_FLAGS"]
     return info

@@ -7,16 +7,24 @@ import jax
 from jsnn import provenance
 
 
+def _isa(path):
+    return provenance._cpu_isa(provenance._cpuinfo(path))
+
+
+def _model(path):
+    return provenance._cpu_model(provenance._cpuinfo(path))
+
+
 def test_cpu_isa_lists_the_hosts_vector_extensions_widest_first(tmp_path):
     info = tmp_path / "cpuinfo"
     info.write_text("processor\t: 0\nflags\t\t: fpu sse sse2 sse4_1 sse4_2 avx fma avx2 bmi2\n\nprocessor\t: 1\n"
                     "flags\t\t: fpu sse sse2 sse4_1 sse4_2 avx fma avx2 bmi2\n")
-    assert provenance._cpu_isa(info) == "avx2+fma+avx+sse4_2"
+    assert _isa(info) == "avx2+fma+avx+sse4_2"
     info.write_text("flags\t: fpu avx512f avx512bw avx2 avx sse4_2\n")
-    assert provenance._cpu_isa(info) == "avx512f+avx2+avx+sse4_2"
+    assert _isa(info) == "avx512f+avx2+avx+sse4_2"
     info.write_text("Features\t: fp asimd\n")  # an ARM host: no x86 flags line
-    assert provenance._cpu_isa(info) == "unknown"
-    assert provenance._cpu_isa(tmp_path / "absent") == "unknown"
+    assert _isa(info) == "unknown"
+    assert _isa(tmp_path / "absent") == "unknown"
 
 
 def test_cpu_model_names_the_first_processor_and_its_family_model_stepping(tmp_path):
@@ -24,14 +32,16 @@ def test_cpu_model_names_the_first_processor_and_its_family_model_stepping(tmp_p
     block = ("processor\t: {}\nvendor_id\t: AuthenticAMD\ncpu family\t: {}\nmodel\t\t: 2\n"
              "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu avx2\n")
     info.write_text(block.format(0, 26) + "\n" + block.format(1, 23))  # only the first processor counts
-    assert provenance._cpu_model(info) == "AMD EPYC (AuthenticAMD 26/2/1)"
+    assert _model(info) == "AMD EPYC (AuthenticAMD 26/2/1)"
     info.write_text(block.format(0, 23))
-    assert provenance._cpu_model(info) == "AMD EPYC (AuthenticAMD 23/2/1)"  # another family: another processor
-    info.write_text("processor\t: 0\nBogoMIPS\t: 50.00\nModel\t\t: Raspberry Pi 4 Model B Rev 1.4\n")
-    assert provenance._cpu_model(info) == "Raspberry Pi 4 Model B Rev 1.4"
+    assert _model(info) == "AMD EPYC (AuthenticAMD 23/2/1)"  # another family: another processor
+    arm = "processor\t: {}\nBogoMIPS\t: 108.00\nCPU part\t: 0xd08\n"
+    board = "Revision\t: c03114\nModel\t\t: Raspberry Pi 4 Model B Rev 1.4\n"  # an ARM board: after the cores
+    info.write_text(arm.format(0) + "\n" + arm.format(1) + "\n" + board)
+    assert _model(info) == "Raspberry Pi 4 Model B Rev 1.4"
     info.write_text("processor\t: 0\nflags\t: fpu\n")
-    assert provenance._cpu_model(info) == "unknown"
-    assert provenance._cpu_model(tmp_path / "absent") == "unknown"
+    assert _model(info) == "unknown"
+    assert _model(tmp_path / "absent") == "unknown"
 
 
 def test_numerics_names_versions_backend_devices_and_the_cpus_isa(monkeypatch):
