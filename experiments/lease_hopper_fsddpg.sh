@@ -10,10 +10,13 @@
 # pallas and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update
 # takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
-# runs/fsddpg-hopper-seeds, which later calls carry back); else the beta A/B of BENCHMARKS.md (5 seeds,
-# surrogate_beta=1, runs/beta1, against session 37's runs/fs40) with the kernel faster for 5 seeds. The choice
-# is kept in /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in
-# device_job.sh.)
+# runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
+# need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start, then `continue`
+# runs bench_envs.py at the grids' batch sizes and robustness.py over the study's 14 experiments on the shipped
+# models, and a later `continue` the short probes (XLA's DotMerger off, bench_snn.py, bench_train.py in float32).
+# (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
+# actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
+# /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
 # Every step goes through device_job.sh (wheels, compilation cache, $OUT/log.txt, artifacts.tgz).
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -42,7 +45,7 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-measured"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -60,16 +63,43 @@ if [[ $mode == start ]]; then
   if [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
     echo "seed $k1" >"$choice"
   else
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=100 bash experiments/device_job.sh bash -c \
-      "$probe --seeds 5 | tee $(printf %q "$state/jsnn-probe5.txt")"
-    echo "beta1 $(faster "$state/jsnn-probe5.txt")" >"$choice"
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=150 bash experiments/device_job.sh bash -c \
+      "${probe/pallas_prefetch/pallas_prefetch pallas_lean} --seeds 5 | tee $(printf %q "$state/jsnn-probe5.txt")"
+    echo "measure $(faster "$state/jsnn-probe5.txt")" >"$choice"
   fi
   echo "gate: $gate; one seed: $k1 $ms1 ms (threshold $threshold); choice: $(cat "$choice")" | tee -a "$out/log.txt"
+  [[ $(cat "$choice") == measure* ]] && { echo "no training this lease: next, continue (the grids)" \
+    | tee -a "$out/log.txt"; exit 0; }
 elif [[ $mode != continue ]]; then
   echo "usage: lease_hopper_fsddpg.sh start|continue" >&2; exit 2
 fi
 [[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start)" >&2; exit 2; }
 read -r what kernel <"$choice"
+if [[ $what == measure ]]; then
+  # the first continue: raw env throughput at the grids' batch sizes, then the 14 grids timed (issue 6); the next:
+  # the short probes (issue 7). JSNN_JOB_SECONDS as for training, capped by what is left of the call
+  job=${JSNN_JOB_SECONDS:-540}
+  (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
+  if [[ ! -f $state/jsnn-measured ]]; then
+    touch "$state/jsnn-measured"
+    grids="hop-awgn-top-vel hop-awgn-height-angle hop-awgn-joint-angles hop-impulse-height hop-impulse-top-vel"
+    grids+=" hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel hc-awgn-back-angle"
+    grids+=" hc-impulse-back-angle hc-impulse-front-vel hc-mass hc-stiffness"
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+      "mkdir -p runs/robustness-gpu && cp docs/robustness-cpu/hopper-ddpg-8env/magnitudes_hopper.json \
+      docs/robustness-cpu/halfcheetah-ddpg-8env/magnitudes_halfcheetah.json runs/robustness-gpu/ && \
+      python3 experiments/bench_envs.py --batches 1050 2100 3600 --solver-iterations 8 --no-variants --gym-steps 500; \
+      time python3 experiments/robustness.py --experiment $grids --models models/hopper-ddpg models/hopper-fsddpg \
+      models/halfcheetah-ddpg --out runs/robustness-gpu"
+  else
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+      "XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0 python3 experiments/diagnose/kernel_probe.py \
+      --kernels pallas pallas_prefetch --seeds 5 --scan 5 --repeats 2; python3 experiments/bench_snn.py --repeats 10; \
+      python3 experiments/bench_train.py --envs-per-seed 40 --chunk-steps 4000 --chunks 2 \
+      --set matmul_precision=float32"
+  fi
+  exit $?
+fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause
 # after the SIGTERM (last chunk, evaluation, checkpoint), the 15-s kill and the packing (session 37: a 215-s job took
 # 270 s; a 540-s one ran past 600)

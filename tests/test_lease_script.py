@@ -1,6 +1,7 @@
 """experiments/lease_hopper_fsddpg.sh, the script a GPU lease runs (BENCHMARKS.md, "Still to measure on a GPU"),
 with a stand-in device_job.sh: the choice it makes from the kernel gate and kernel_probe.py's tables (a one-seed
-run for good with the faster kernel that passed the gate, or the beta A/B), and what it hands to reproduce.sh.
+run for good with the faster kernel that passed the gate, or the measurements that need no run), and what it hands
+to reproduce.sh.
 No JAX: the stand-in answers pytest and kernel_probe.py with canned output and records the training call."""
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ esac
 FAKE_DEVICE_JOB = """#!/usr/bin/env bash
 if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
   echo "TRAIN SEED_RUNS=${JSNN_SEED_RUNS:-} RUNS=${JSNN_RUNS:-} JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
+  exit 0
+fi
+if [[ "$*" == *robustness.py* || "$*" == *bench_snn.py* ]]; then
+  echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit 0
 fi
 PATH=$FAKE_BIN:$PATH "$@"
@@ -108,18 +113,29 @@ def test_a_failed_gate_keeps_the_pallas_kernel(lease):
     assert "neuron_kernel=pallas " in _train_call(lines) + " "
 
 
-def test_a_slow_one_seed_update_runs_the_beta_ab_with_the_faster_5_seed_kernel(lease):
+def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="1.60 1.70")
     assert r.returncode == 0, r.stderr
-    assert choice == "beta1 pallas"
-    train = _train_call(lines)
-    assert "RUNS=runs/beta1 " in train and "--set surrogate_beta=1" in train and "SEED_RUNS= " in train
+    assert choice == "measure pallas"
+    assert not any(x.startswith("TRAIN") for x in lines)
+    assert any("--seeds 5" in x and "pallas_lean" in x for x in lines)  # issue 7's three kernels for 5 seeds
+    # the first continue: bench_envs.py and the 14 grids; the second: the short probes; neither trains
+    r, lines, _ = lease("continue")
+    assert r.returncode == 0, r.stderr
+    measure = [x for x in lines if x.startswith("MEASURE")]
+    assert len(measure) == 1 and "bench_envs.py" in measure[0] and "hc-stiffness" in measure[0]
+    assert 500 <= int(measure[0].split("JOB=")[1].split()[0]) <= 540
+    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
+    assert r.returncode == 0, r.stderr
+    measure = [x for x in lines if x.startswith("MEASURE")]
+    assert len(measure) == 1 and "bench_snn.py" in measure[0] and "JOB=300 " in measure[0]
+    assert not any(x.startswith("TRAIN") for x in lines)
 
 
 def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):
     r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0")
     assert r.returncode == 0, r.stderr
-    assert choice == "beta1 pallas_prefetch"
+    assert choice == "measure pallas_prefetch"
     assert not any("--seeds 1" in x for x in lines) and any("--seeds 5" in x for x in lines)
 
 
