@@ -12,8 +12,8 @@
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start, then `continue`
-# runs bench_envs.py at the grids' batch sizes and robustness.py over the study's 14 experiments on the shipped
-# models, and a later `continue` the short probes (XLA's DotMerger off, bench_snn.py, bench_train.py in float32).
+# runs robustness.py over the study's experiments on the shipped models (those session 42 did not reach), and a
+# later `continue` the short probes (XLA's DotMerger off against on, the one-seed update, FS-DDPG in float32).
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
@@ -76,27 +76,31 @@ fi
 [[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start)" >&2; exit 2; }
 read -r what kernel <"$choice"
 if [[ $what == measure ]]; then
-  # the first continue: raw env throughput at the grids' batch sizes, then the 14 grids timed (issue 6); the next:
-  # the short probes (issue 7). JSNN_JOB_SECONDS as for training, capped by what is left of the call
+  # the first continue: the study's grids that session 42's H100 lease did not reach (issue 6; its four Hopper
+  # grids, timings and GPU-made Hopper magnitudes are in docs/gpu-runs/session42-h100/robustness/, with the
+  # HalfCheetah magnitudes made on the CPU at the grids' solver caps, 8 / 8, to save the lease their rollouts);
+  # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training, capped by what is left of the call
   job=${JSNN_JOB_SECONDS:-540}
   (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
   if [[ ! -f $state/jsnn-measured ]]; then
     touch "$state/jsnn-measured"
-    grids="hop-awgn-top-vel hop-awgn-height-angle hop-awgn-joint-angles hop-impulse-height hop-impulse-top-vel"
-    grids+=" hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel hc-awgn-back-angle"
-    grids+=" hc-impulse-back-angle hc-impulse-front-vel hc-mass hc-stiffness"
+    prev=docs/gpu-runs/session42-h100/robustness
+    grids="hop-impulse-top-vel hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel"
+    grids+=" hc-awgn-back-angle hc-impulse-back-angle hc-impulse-front-vel hc-mass hc-stiffness"
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "mkdir -p runs/robustness-gpu && cp docs/robustness-cpu/hopper-ddpg-8env/magnitudes_hopper.json \
-      docs/robustness-cpu/halfcheetah-ddpg-8env/magnitudes_halfcheetah.json runs/robustness-gpu/ && \
-      python3 experiments/bench_envs.py --batches 1050 2100 3600 --solver-iterations 8 --no-variants --gym-steps 500; \
-      time python3 experiments/robustness.py --experiment $grids --models models/hopper-ddpg models/hopper-fsddpg \
-      models/halfcheetah-ddpg --out runs/robustness-gpu"
+      "mkdir -p runs/robustness-gpu && cp $prev/*.csv $prev/timing.json $prev/magnitudes_hopper.json \
+      runs/robustness-gpu/ && cp $prev/magnitudes_halfcheetah-cpu-solver8.json \
+      runs/robustness-gpu/magnitudes_halfcheetah.json && time python3 experiments/robustness.py --experiment \
+      $grids --models models/hopper-ddpg models/hopper-fsddpg models/halfcheetah-ddpg --out runs/robustness-gpu"
   else
+    # XLA's DotMerger off against on, alternated in one call (session 42: ~9 % less per update, but across calls);
+    # the one-seed update on an H100; then the FS-DDPG training row in float32
+    p="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
+    off="XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0"
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0 python3 experiments/diagnose/kernel_probe.py \
-      --kernels pallas pallas_prefetch --seeds 5 --scan 5 --repeats 2; python3 experiments/bench_snn.py --repeats 10; \
-      python3 experiments/bench_train.py --envs-per-seed 40 --chunk-steps 4000 --chunks 2 \
-      --set matmul_precision=float32"
+      "$p --seeds 5; $off $p --seeds 5; $p --seeds 5; $off $p --seeds 5; $p --seeds 1; \
+      python3 experiments/bench_train.py --algos fsddpg --neuron-kernels pallas_prefetch --envs-per-seed 40 \
+      --chunk-steps 4000 --chunks 2 --set matmul_precision=float32"
   fi
   exit $?
 fi

@@ -5,7 +5,7 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 `envs_per_seed` defaults to 8 environments per seed with as many updates per vector step (the study's one update
 per environment step, 8x fewer sequential environment steps; 40 learned markedly slower on HalfCheetah and pinned a
 quarter of Hopper's actors, RESULTS.md), 25 snapshots are evaluated per batched rollout (`eval_group`, 10 on a
-CPU), and the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas`; "scan" on a CPU); on a CPU
+CPU), and the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas_prefetch`; "scan" on a CPU); on a CPU
 envs_per_seed defaults to 1.
 """
 

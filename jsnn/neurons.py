@@ -143,9 +143,10 @@ KERNELS = ("scan", *VARIANTS)
 
 
 def host_kernel() -> str:
-    """The faster kernel on this machine's default backend: "pallas" on a GPU (compiled by Triton), "scan" elsewhere
-    (Pallas only interprets there). Both give the same numbers to float rounding."""
-    return "pallas" if jax.default_backend() == "gpu" else "scan"
+    """The faster kernel on this machine's default backend: "pallas_prefetch" on a GPU (compiled by Triton; 14 %
+    less per 5-seed FS-DDPG update than "pallas" on an H100, BENCHMARKS.md session 42), "scan" elsewhere (Pallas
+    only interprets there). All give the same numbers to float rounding."""
+    return "pallas_prefetch" if jax.default_backend() == "gpu" else "scan"
 
 
 def _use_pallas(kernel: str) -> bool:

@@ -34,7 +34,7 @@ if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
   echo "TRAIN SEED_RUNS=${JSNN_SEED_RUNS:-} RUNS=${JSNN_RUNS:-} JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit 0
 fi
-if [[ "$*" == *robustness.py* || "$*" == *bench_snn.py* ]]; then
+if [[ "$*" == *robustness.py* || "$*" == *bench_train.py* ]]; then
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit 0
 fi
@@ -119,16 +119,20 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert choice == "measure pallas"
     assert not any(x.startswith("TRAIN") for x in lines)
     assert any("--seeds 5" in x and "pallas_lean" in x for x in lines)  # issue 7's three kernels for 5 seeds
-    # the first continue: bench_envs.py and the 14 grids; the second: the short probes; neither trains
+    # the first continue: the grids session 42 did not reach; the second: the short probes; neither trains
     r, lines, _ = lease("continue")
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
-    assert len(measure) == 1 and "bench_envs.py" in measure[0] and "hc-stiffness" in measure[0]
+    assert len(measure) == 1 and "hc-stiffness" in measure[0] and "hop-awgn-top-vel " not in measure[0]
+    # session 42's grids, timings and magnitudes go in first, from files that exist
+    for f in ("timing.json", "magnitudes_hopper.json", "magnitudes_halfcheetah-cpu-solver8.json"):
+        assert (REPO / "docs/gpu-runs/session42-h100/robustness" / f).is_file() and f in measure[0]
     assert 500 <= int(measure[0].split("JOB=")[1].split()[0]) <= 540
     r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
-    assert len(measure) == 1 and "bench_snn.py" in measure[0] and "JOB=300 " in measure[0]
+    assert len(measure) == 1 and "JOB=300 " in measure[0]
+    assert measure[0].count("dot_merger_threshold_mb=0") == 2 and "--seeds 1" in measure[0]
     assert not any(x.startswith("TRAIN") for x in lines)
 
 
