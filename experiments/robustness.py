@@ -10,7 +10,8 @@ compiled program per experiment, and writes to --out (results/robustness/):
     <id>.png            return over c, absolute and relative, shaded std over seeds, one line per agent
     <id>_heatmap.png    impulse grids: p x c heatmaps, absolute and relative, both agents side by side
     magnitudes_<robot>.json   E19 magnitudes M from the DDPG models' unperturbed rollouts (cached)
-    timing.json         seconds, batch, env-steps/s and the device (`numerics`) per experiment
+    timing.json         seconds (the compiled run), compile_seconds, batch, env-steps/s and the device (`numerics`)
+                        per experiment
 
 Experiments: `--experiment all` (SPEC's table), `--list`, ids of the registry; add your own with
 `--experiments-file FILE.yaml` (see experiments/configs/robustness_experiments.yaml) or
@@ -73,7 +74,8 @@ def parse_args(argv=None):
                    help="line-search iterations (default jsnn.robustness.EVAL_LS_ITERATIONS, 8; 0: the file's 50)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--time-twice", action="store_true",
-                   help="run each grid twice and report the second (compiled) timing, for benchmarks")
+                   help="run each compiled grid twice and report the second run's time (a warm one), for benchmarks; "
+                        "compilation is timed apart either way (compile_seconds)")
     p.add_argument("--gymnasium", action="store_true",
                    help="spot check: re-run a few grid points in Gymnasium CPU MuJoCo (writes <id>_gymnasium.csv)")
     p.add_argument("--gymnasium-episodes", type=int, default=2)
@@ -210,7 +212,8 @@ def main(argv=None, agents=None):
                                         independent_conditions=args.independent_conditions,
                                         make_figures=not args.no_figures, timing_repeat=2 if args.time_twice else 1)
             g = res.grid
-            timing[e.id] = {"seconds": g.seconds, "timed_after_compile": bool(args.time_twice),
+            timing[e.id] = {"seconds": g.seconds, "timed_after_compile": True, "compile_seconds": g.compile_seconds,
+                            "runs": 2 if args.time_twice else 1,
                             "solver_iterations": env.solver_iterations, "ls_iterations": env.ls_iterations,
                             "conditions": len(res.conditions), "models": sum(a.num_seeds for a in robot_agents),
                             "episodes": e.episodes, "episode_length": e.episode_length, "batch": g.batch,

@@ -474,7 +474,7 @@ def episode_keys(seed: int, num_conditions: int, episodes: int, independent_cond
 
 
 def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bool = False, mesh=None):
-    """The jitted grid evaluation ``program(params, noise, model, keys, mags, chunk)``.
+    """The jitted grid evaluation ``program(params, noise, model, keys, mags, chunk)`` (``chunk`` static).
 
     With a device ``mesh`` (jsnn.sharding) the condition axis G is sharded over its devices (G a multiple of
     devices x chunk): each device runs this program on its block of conditions (its own chunks and early stop).
@@ -570,7 +570,7 @@ def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bo
         return {k: merge(v, 2 if k.endswith("_obs") else 1) for k, v in out.items()}
 
     if mesh is None:
-        return jax.jit(program, static_argnames=("chunk",))
+        return jax.jit(program, static_argnums=(5,))
     from jax.sharding import PartitionSpec as P
 
     from jsnn.sharding import AXIS, shard_jit
@@ -578,9 +578,8 @@ def make_grid_program(env, agents: Sequence[Any], episode_length: int, trace: bo
     out_specs = {k: P(None, AXIS) for k in ("returns", "lengths", "noise_sum", "steps_run")}
     if trace:
         out_specs.update({k: P(None, None, AXIS) for k in ("true_obs", "seen_obs")})
-    sharded = shard_jit(program, mesh, in_specs=(P(), P(AXIS), P(AXIS), P(AXIS), P()), out_specs=out_specs,
-                        static_argnums=(5,))
-    return lambda params, noise, model, keys, mags, chunk: sharded(params, noise, model, keys, mags, chunk)
+    return shard_jit(program, mesh, in_specs=(P(), P(AXIS), P(AXIS), P(AXIS), P()), out_specs=out_specs,
+                     static_argnums=(5,))
 
 
 @dataclasses.dataclass
@@ -593,12 +592,13 @@ class GridResult:
     chunk: int
     num_chunks: int
     batch: int
-    seconds: float
+    seconds: float  # the compiled program's run (the last of ``timing_repeat`` runs), compilation excluded
     noise_sum: Optional[dict[str, np.ndarray]] = None  # [S_a, G, E, d]
     steps_run: Optional[dict[str, np.ndarray]] = None  # [S_a, G, E]
     trace: Optional[dict[str, dict[str, np.ndarray]]] = None
     batched_env_steps: int = 0  # environment steps the program executed (dead lanes and padding included)
     devices: int = 1  # the devices the conditions were sharded over
+    compile_seconds: float = 0.0  # tracing, lowering and compiling the program for this batch (0: reused)
 
     @property
     def live_env_steps(self) -> int:
@@ -637,6 +637,7 @@ def backend_max_batch(env, lanes: int, episodes: int, max_batch: Optional[int]) 
 
 
 _PROGRAMS: dict[Any, Any] = {}
+_EXECUTABLES: dict[Any, Any] = {}  # compiled grid programs by (program, argument shapes, chunk)
 
 
 def _program_for(env, agents, episode_length, trace, mesh=None):
@@ -647,13 +648,31 @@ def _program_for(env, agents, episode_length, trace, mesh=None):
     return _PROGRAMS[key][0]
 
 
+def _compiled(program, args, chunk: int):
+    """(the executable of ``program`` for ``args`` and ``chunk``, seconds spent compiling it: 0 if an earlier grid
+    of the same shapes compiled it). Compiling ahead of the call lets a grid's time exclude compilation without
+    running the grid twice."""
+    import time
+
+    leaves, tree = jax.tree.flatten(args)
+    key = (id(program), tree, tuple((x.shape, str(x.dtype), str(getattr(x, "sharding", None))) for x in leaves),
+           chunk)
+    if key in _EXECUTABLES:
+        return _EXECUTABLES[key][0], 0.0
+    t0 = time.perf_counter()
+    executable = program.lower(*args, chunk).compile()
+    _EXECUTABLES[key] = (executable, program)  # keep the program alive so its id stays unique
+    return executable, time.perf_counter() - t0
+
+
 def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Condition], magnitudes,
                   *, episodes: int, episode_length: int, seed: int = 0, max_batch: Optional[int] = None,
                   independent_conditions: bool = False, trace: bool = False,
                   timing_repeat: int = 1, shard: bool = True) -> GridResult:
     """Evaluate every seed of every agent on every condition for ``episodes`` episodes in one program.
 
-    ``timing_repeat`` > 1 calls the program again and reports the last call's seconds (compile excluded).
+    The program is compiled before it runs (``compile_seconds``; 0 where an earlier grid of the same shapes did),
+    so ``seconds`` is the run alone; ``timing_repeat`` > 1 runs it again and reports the last run's seconds.
     With several devices the conditions are sharded over all of them (``shard=False`` or JSNN_SHARDING=0: one
     device): each device takes ceil(G / devices) conditions (padded with copies of the last one, dropped),
     chunked by ``max_batch`` per device (on the CPU backend by at most ``envs.cpu_batch_limit(env)``, which
@@ -690,9 +709,11 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
         params = sharding.put_replicated(params, mesh)
         noise, model, keys = sharding.put_sharded((noise, model, keys), mesh)
     program = _program_for(env, agents, episode_length, trace, mesh)
-    for _ in range(max(1, int(timing_repeat))):  # repeat > 1: time a call of the compiled program
+    args = (params, noise, model, keys, mags)
+    executable, compile_seconds = _compiled(program, args, chunk)
+    for _ in range(max(1, int(timing_repeat))):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(program(params, noise, model, keys, mags, chunk=chunk))
+        out = jax.block_until_ready(executable(*args))
         seconds = time.perf_counter() - t0
     out = {k: sharding.to_host(v) for k, v in out.items()}
     batched_steps = int(out["steps_run"][0, ::chunk, 0].astype(np.int64).sum()) * lanes * chunk * E
@@ -708,7 +729,7 @@ def evaluate_grid(env, agents: Sequence[EvalAgent], conditions: Sequence[Conditi
             tr[a.name] = {k: out[k][:, sl, :G] for k in ("true_obs", "seen_obs")}
         l0 += a.num_seeds
     return GridResult(returns, lengths, {a.name: a.seed_ids for a in agents}, chunk, D * n, lanes * chunk * E,
-                      seconds, nsum, steps, tr, batched_steps, D)
+                      seconds, nsum, steps, tr, batched_steps, D, compile_seconds)
 
 
 # ---------------------------------------------------------------------------------------------- magnitudes
@@ -962,8 +983,8 @@ def run_experiment(exp: Experiment, env, agents: Sequence[EvalAgent], magnitudes
     sum_path = write_csv(out_dir / f"{exp.id}_summary.csv", summ, SUMMARY_COLUMNS)
     figs = figures(exp, summ, out_dir) if make_figures else []
     log(f"{exp.id}: {len(conds)} conditions x {sum(a.num_seeds for a in agents)} models x {exp.episodes} "
-        f"episodes, {grid.num_chunks} chunk(s) of {grid.batch} envs, {grid.seconds:.1f} s"
-        f"{' (with compile)' if timing_repeat <= 1 else ''}, "
+        f"episodes, {grid.num_chunks} chunk(s) of {grid.batch} envs, {grid.seconds:.1f} s "
+        f"(+ {grid.compile_seconds:.1f} s compiling), "
         f"{steps} live env steps ({grid.steps_per_s(steps):,.0f}/s) -> {csv_path}")
     for name in grid.agents:
         ref = grid.returns[name][:, 0].mean()

@@ -97,6 +97,10 @@ def test_end_to_end_csv_schema_and_figures(run1):
     assert timing["tiny-awgn"]["live_env_steps"] == sum(int(v.sum()) for v in g.lengths.values())
     assert timing["tiny-awgn"]["numerics"]["device_kind"] == jax.devices()[0].device_kind  # which card timed it
     assert timing["tiny-awgn"]["numerics"]["devices"] == g.devices == 1
+    # compilation is timed apart from the run: the first grid compiles, the second (same shapes) reuses it
+    assert timing["tiny-awgn"]["timed_after_compile"] and timing["tiny-awgn"]["compile_seconds"] > 0
+    assert res["tiny-impulse"].grid.compile_seconds == 0 and timing["tiny-impulse"]["compile_seconds"] == 0
+    assert 0 < g.seconds and timing["tiny-awgn"]["seconds"] == g.seconds
 
 
 def test_gymnasium_spot_check(run1):
