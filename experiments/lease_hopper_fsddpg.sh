@@ -45,7 +45,8 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-measured"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-measured" \
+    "$state/jsnn-grid-tries"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -82,26 +83,36 @@ if [[ $what == measure ]]; then
   # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training, capped by what is left of the call
   job=${JSNN_JOB_SECONDS:-540}
   (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
-  if [[ ! -f $state/jsnn-measured ]]; then
-    touch "$state/jsnn-measured"
+  # $kernel: the faster kernel that passed the gate (pallas if pallas_prefetch failed it), for every FS-DDPG model
+  tries=$(cat "$state/jsnn-grid-tries" 2>/dev/null || echo 0)
+  if [[ ! -f $state/jsnn-measured ]] && (( tries < 2 )); then
+    # a call stopped part way leaves its grids on the warm machine: the next one runs only those without a CSV
+    # (two tries at most, then the probes)
+    echo $((tries + 1)) >"$state/jsnn-grid-tries"
     prev=docs/gpu-runs/session42-h100/robustness
     grids="hop-impulse-top-vel hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel"
     grids+=" hc-awgn-back-angle hc-impulse-back-angle hc-impulse-front-vel hc-mass hc-stiffness"
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "mkdir -p runs/robustness-gpu && cp $prev/*.csv $prev/timing.json $prev/magnitudes_hopper.json \
-      runs/robustness-gpu/ && cp $prev/magnitudes_halfcheetah-cpu-solver8.json \
-      runs/robustness-gpu/magnitudes_halfcheetah.json && time python3 experiments/robustness.py --experiment \
-      $grids --models models/hopper-ddpg models/hopper-fsddpg models/halfcheetah-ddpg --out runs/robustness-gpu"
-  else
-    # XLA's DotMerger off against on, alternated in one call (session 42: ~9 % less per update, but across calls);
-    # the one-seed update on an H100; then the FS-DDPG training row in float32
-    p="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
-    off="XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0"
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "$p --seeds 5; $off $p --seeds 5; $p --seeds 5; $off $p --seeds 5; $p --seeds 1; \
-      python3 experiments/bench_train.py --algos fsddpg --neuron-kernels pallas_prefetch --envs-per-seed 40 \
-      --chunk-steps 4000 --chunks 2 --set matmul_precision=float32"
+      "mkdir -p runs/robustness-gpu && cp -n $prev/*.csv $prev/timing.json $prev/magnitudes_hopper.json \
+      runs/robustness-gpu/ && cp -n $prev/magnitudes_halfcheetah-cpu-solver8.json \
+      runs/robustness-gpu/magnitudes_halfcheetah.json || exit 1; todo=; for g in $grids; do \
+      [[ -f runs/robustness-gpu/\$g.csv ]] || todo+=\" \$g\"; done; [[ -n \$todo ]] || exit 0; \
+      time python3 experiments/robustness.py --experiment \$todo --models models/hopper-ddpg models/hopper-fsddpg \
+      models/halfcheetah-ddpg --neuron-kernel $kernel --out runs/robustness-gpu"
+    rc=$?
+    (( rc == 0 )) && touch "$state/jsnn-measured"
+    exit $rc
   fi
+  # XLA's DotMerger off against on, alternated in one call (session 42: ~9 % less per update, but across calls);
+  # the one-seed update on an H100; the FS-DDPG training row in float32 before the second on/off pair
+  kernels=pallas
+  [[ $kernel != pallas ]] && kernels+=" $kernel"
+  p="python3 experiments/diagnose/kernel_probe.py --kernels $kernels --scan 5 --repeats 2"
+  off="XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0"
+  JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+    "$p --seeds 5; $off $p --seeds 5; $p --seeds 1; python3 experiments/bench_train.py --algos fsddpg \
+    --neuron-kernels $kernel --envs-per-seed 40 --chunk-steps 4000 --chunks 2 --set matmul_precision=float32; \
+    $p --seeds 5; $off $p --seeds 5"
   exit $?
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause

@@ -72,6 +72,9 @@ def parse_args(argv=None):
                         " model file's 100)")
     p.add_argument("--ls-iterations", type=int, default=None, metavar="N",
                    help="line-search iterations (default jsnn.robustness.EVAL_LS_ITERATIONS, 8; 0: the file's 50)")
+    p.add_argument("--neuron-kernel", default=None, metavar="KERNEL",
+                   help="how the loaded FS-DDPG models' spiking layers run (jsnn.neurons.KERNELS; default: the "
+                        "fast one on this machine, jsnn.neurons.host_kernel)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--time-twice", action="store_true",
                    help="run each compiled grid twice and report the second run's time (a warm one), for benchmarks; "
@@ -121,7 +124,7 @@ def get_env(robot, solver_iterations: int, ls_iterations: int):
     return _ENVS[key]
 
 
-def load_agents(robot, model_dirs):
+def load_agents(robot, model_dirs, neuron_kernel=None):
     """[EvalAgent] for `robot` from model directories (default the shipped DDPG and FS-DDPG), and the config."""
     from jsnn import robustness as rb
     from jsnn.models import load_models  # lazy: heavy, and only the CLI needs it
@@ -130,7 +133,7 @@ def load_agents(robot, model_dirs):
     loaded = []
     for d in dirs:
         try:
-            m = load_models(d)
+            m = load_models(d, neuron_kernel)
         except Exception as err:  # noqa: BLE001 (report which directory failed)
             if model_dirs is None:
                 raise SystemExit(f"{robot}: cannot load the shipped model {d!r} ({err}); train and export models "
@@ -153,8 +156,11 @@ def main(argv=None, agents=None):
     from jsnn import provenance
     from jsnn import robustness as rb
     from jsnn.checkpoint import atomic_write_text
+    from jsnn.neurons import KERNELS
 
     args = parse_args(argv)
+    if args.neuron_kernel is not None and args.neuron_kernel not in KERNELS:
+        raise SystemExit(f"--neuron-kernel {args.neuron_kernel!r} is unknown; known: {list(KERNELS)}")
     for name, default in (("solver_iterations", rb.EVAL_SOLVER_ITERATIONS), ("ls_iterations", rb.EVAL_LS_ITERATIONS)):
         if getattr(args, name) is None:
             setattr(args, name, default)
@@ -185,7 +191,7 @@ def main(argv=None, agents=None):
                 raise SystemExit(f"no agents given for {robot}")
             robot_agents, source = list(agents[robot]), "in-process"
         else:
-            robot_agents, _, source = load_agents(robot, args.models)
+            robot_agents, _, source = load_agents(robot, args.models, args.neuron_kernel)
         env = get_env(robot, args.solver_iterations, args.ls_iterations)
         if args.magnitudes:
             try:
@@ -214,6 +220,7 @@ def main(argv=None, agents=None):
             g = res.grid
             timing[e.id] = {"seconds": g.seconds, "timed_after_compile": True, "compile_seconds": g.compile_seconds,
                             "runs": 2 if args.time_twice else 1,
+                            "neuron_kernels": {a.name: a.agent.kernel for a in robot_agents if a.agent.spiking},
                             "solver_iterations": env.solver_iterations, "ls_iterations": env.ls_iterations,
                             "conditions": len(res.conditions), "models": sum(a.num_seeds for a in robot_agents),
                             "episodes": e.episodes, "episode_length": e.episode_length, "batch": g.batch,

@@ -35,7 +35,7 @@ from jsnn import config as config_lib
 from jsnn.agents import Agent, make_agent
 from jsnn.checkpoint import CheckpointError, atomic_directory, restore_pytree
 from jsnn.config import TrainConfig
-from jsnn.neurons import host_kernel
+from jsnn.neurons import KERNELS, host_kernel
 
 Params = Any
 
@@ -214,13 +214,16 @@ def _template(agent: Agent, obs_size: int) -> Params:
     return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), shapes)
 
 
-def load_models(path: str | pathlib.Path) -> TrainedModels:
-    """Load every seed's best actor from a training run directory or a shipped model directory."""
+def load_models(path: str | pathlib.Path, neuron_kernel: str | None = None) -> TrainedModels:
+    """Load every seed's best actor from a training run directory or a shipped model directory. ``neuron_kernel``
+    (jsnn.neurons.KERNELS) runs the spiking layers; None: the fast one here (jsnn.neurons.host_kernel)."""
+    if neuron_kernel is not None and neuron_kernel not in KERNELS:
+        raise ModelLoadError(f"unknown neuron kernel {neuron_kernel!r}; known: {list(KERNELS)}")
     path = resolve_model_path(path)
     if not path.is_dir():
         raise ModelLoadError(f"{path} is not a directory (pass a run directory or models/<robot>-<agent>)")
-    # the neuron kernel is a schedule, not part of the model: run whichever is fast here (jsnn.neurons.host_kernel)
-    config = read_config(path).replace(neuron_kernel=host_kernel())
+    # the neuron kernel is a schedule, not part of the model (the same numbers to float rounding)
+    config = read_config(path).replace(neuron_kernel=neuron_kernel or host_kernel())
     bounds = read_bounds(path, required=config.algo == "fsddpg")
     seeds = seed_dirs(path)
     if [k for k, _ in seeds] != list(range(config.seeds)):

@@ -36,7 +36,7 @@ if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
 fi
 if [[ "$*" == *robustness.py* || "$*" == *bench_train.py* ]]; then
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
-  exit 0
+  exit "${FAKE_MEASURE_RC:-0}"
 fi
 PATH=$FAKE_BIN:$PATH "$@"
 """
@@ -134,6 +134,20 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert len(measure) == 1 and "JOB=300 " in measure[0]
     assert measure[0].count("dot_merger_threshold_mb=0") == 2 and "--seeds 1" in measure[0]
     assert not any(x.startswith("TRAIN") for x in lines)
+
+
+def test_a_stopped_grid_call_is_tried_once_more_then_the_probes_run_with_the_gated_kernel(lease):
+    r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
+    assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
+    for _ in range(2):  # stopped by the job's limit: the next continue runs the grids again (those left)
+        r, lines, _ = lease("continue", FAKE_MEASURE_RC="124")
+        measure = [x for x in lines if x.startswith("MEASURE")]
+        assert r.returncode == 124 and len(measure) == 1 and "hc-stiffness" in measure[0]
+        assert "--neuron-kernel pallas " in measure[0] and "pallas_prefetch" not in measure[0]
+    r, lines, _ = lease("continue")
+    measure = [x for x in lines if x.startswith("MEASURE")]
+    assert r.returncode == 0 and len(measure) == 1 and "dot_merger" in measure[0]
+    assert "--kernels pallas --scan" in measure[0] and "pallas_prefetch" not in measure[0]
 
 
 def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):

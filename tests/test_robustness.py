@@ -101,6 +101,7 @@ def test_end_to_end_csv_schema_and_figures(run1):
     assert timing["tiny-awgn"]["timed_after_compile"] and timing["tiny-awgn"]["compile_seconds"] > 0
     assert res["tiny-impulse"].grid.compile_seconds == 0 and timing["tiny-impulse"]["compile_seconds"] == 0
     assert 0 < g.seconds and timing["tiny-awgn"]["seconds"] == g.seconds
+    assert timing["tiny-awgn"]["neuron_kernels"] == {"fsddpg": "scan"}  # which kernel ran the spiking models
 
 
 def test_gymnasium_spot_check(run1):
@@ -291,6 +292,12 @@ def test_load_agents_from_model_dirs(cli, agents, tmp_path):
         assert a.seed_ids == (0, 1) and a.agent.spiking == b.agent.spiking
         for x, y in zip(jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # the spiking layers run as asked (default: the host's kernel); an unknown kernel is named, before any loading
+    assert next(a for a in loaded if a.agent.spiking).agent.kernel == "scan"
+    chosen, _, _ = cli.load_agents(ROBOT, dirs, "pallas_prefetch")
+    assert next(a for a in chosen if a.agent.spiking).agent.kernel == "pallas_prefetch"
+    with pytest.raises(SystemExit, match="--neuron-kernel 'palas' is unknown"):
+        cli.main(["--custom", AWGN, "--models", *dirs, "--neuron-kernel", "palas", "--out", str(tmp_path / "x")])
 
 
 def _summary_rows(agent: str, cs, unperturbed_mean=100.0):
