@@ -98,7 +98,7 @@ if [[ $what == measure ]]; then
       runs/robustness-gpu/magnitudes_halfcheetah.json || exit 1; todo=; for g in $grids; do \
       [[ -f runs/robustness-gpu/\$g.csv ]] || todo+=\" \$g\"; done; [[ -n \$todo ]] || exit 0; \
       time python3 experiments/robustness.py --experiment \$todo --models models/hopper-ddpg models/hopper-fsddpg \
-      models/halfcheetah-ddpg --neuron-kernel $kernel --out runs/robustness-gpu"
+      models/halfcheetah-ddpg models/halfcheetah-fsddpg --neuron-kernel $kernel --out runs/robustness-gpu"
     rc=$?
     (( rc == 0 )) && touch "$state/jsnn-measured"
     exit $rc
