@@ -445,7 +445,7 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
 def test_gpu_default_layout(monkeypatch):
     """On a GPU train.py defaults to 8 envs/seed with 8 updates per vector step (one per environment step), no early
-    phase, 25 snapshots per evaluation and the Pallas neurons; explicit settings are kept as given."""
+    phase, 25 snapshots per evaluation and the prefetching Pallas neurons; explicit settings are kept as given."""
     import jax
 
     train_cli = load_script("experiments/train.py")
@@ -457,11 +457,11 @@ def test_gpu_default_layout(monkeypatch):
     gpu = build()
     assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps) == (8, 8, 0)
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
-    assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas")
+    assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas_prefetch")
     assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     forced = build("--layout", "gpu")  # the GPU's layout on a CPU (its seed merges with GPU-trained seeds)
-    assert forced.replace(neuron_kernel="pallas") == gpu and forced.neuron_kernel == "scan"
+    assert forced.replace(neuron_kernel="pallas_prefetch") == gpu and forced.neuron_kernel == "scan"
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert build("--layout", "cpu").replace(neuron_kernel="scan") == cpu
     cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
