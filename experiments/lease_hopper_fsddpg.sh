@@ -45,8 +45,7 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-measured" \
-    "$state/jsnn-grid-tries"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-grid-tries"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -80,14 +79,13 @@ if [[ $what == measure ]]; then
   # the first continue: the study's grids that session 42's H100 lease did not reach (issue 6; its four Hopper
   # grids, timings and GPU-made Hopper magnitudes are in docs/gpu-runs/session42-h100/robustness/, with the
   # HalfCheetah magnitudes made on the CPU at the grids' solver caps, 8 / 8, to save the lease their rollouts);
-  # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training, capped by what is left of the call
+  # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training (device_job.sh caps it by what is left)
   job=${JSNN_JOB_SECONDS:-540}
-  (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
   # $kernel: the faster kernel that passed the gate (pallas if pallas_prefetch failed it), for every FS-DDPG model
+  # grid calls so far (2 once they finished): a call stopped part way leaves its grids on the warm machine, and
+  # the next runs only those without a CSV; after two tries, or one that finished, the probes
   tries=$(cat "$state/jsnn-grid-tries" 2>/dev/null || echo 0)
-  if [[ ! -f $state/jsnn-measured ]] && (( tries < 2 )); then
-    # a call stopped part way leaves its grids on the warm machine: the next one runs only those without a CSV
-    # (two tries at most, then the probes)
+  if (( tries < 2 )); then
     echo $((tries + 1)) >"$state/jsnn-grid-tries"
     prev=docs/gpu-runs/session42-h100/robustness
     grids="hop-impulse-top-vel hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel"
@@ -100,7 +98,7 @@ if [[ $what == measure ]]; then
       time python3 experiments/robustness.py --experiment \$todo --models models/hopper-ddpg models/hopper-fsddpg \
       models/halfcheetah-ddpg models/halfcheetah-fsddpg --neuron-kernel $kernel --out runs/robustness-gpu"
     rc=$?
-    (( rc == 0 )) && touch "$state/jsnn-measured"
+    (( rc == 0 )) && echo 2 >"$state/jsnn-grid-tries"
     exit $rc
   fi
   # XLA's DotMerger off against on, alternated in one call (session 42: ~9 % less per update, but across calls);
