@@ -11,9 +11,9 @@
 # takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
-# need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start, then `continue`
-# runs robustness.py over the study's experiments on the shipped models (those session 42 did not reach), and a
-# later `continue` the short probes (XLA's DotMerger off against on, the one-seed update, FS-DDPG in float32).
+# need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
+# none, the gated kernel), then `continue` runs robustness.py over the study's experiments on the shipped models
+# (those session 42 did not reach), and a later `continue` the short probes (XLA's DotMerger off against on, the one-seed update, FS-DDPG in float32).
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
@@ -62,6 +62,8 @@ if [[ $mode == start ]]; then
   if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
   if [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
     echo "seed $k1" >"$choice"
+  elif [[ ${JSNN_PROBE5:-1} == 0 ]]; then  # too little device time for it too: the kernel that passed the gate
+    if [[ $gate == ok ]]; then echo "measure pallas_prefetch" >"$choice"; else echo "measure pallas" >"$choice"; fi
   else
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=150 bash experiments/device_job.sh bash -c \
       "${probe/pallas_prefetch/pallas_prefetch pallas_lean} --seeds 5 | tee $(printf %q "$state/jsnn-probe5.txt")"

@@ -166,3 +166,11 @@ def test_continue_needs_a_start_on_this_machine_and_time_left(lease):
     r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="100")
     assert r.returncode == 3 and not any(x.startswith("TRAIN") for x in lines)
     assert lease("stop")[0].returncode == 2
+
+
+def test_no_5_seed_probe_when_even_that_does_not_fit(lease):
+    r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0", JSNN_PROBE5="0")
+    assert r.returncode == 0, r.stderr
+    assert choice == "measure pallas_prefetch" and not any("kernel_probe" in x for x in lines)
+    r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0", JSNN_PROBE5="0", FAKE_GATE="1 failed, 8 passed in 4s")
+    assert r.returncode == 0 and choice == "measure pallas"
