@@ -13,7 +13,8 @@
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
 # none, the gated kernel), then `continue` runs robustness.py over the study's experiments on the shipped models
-# (those session 42 did not reach), and a later `continue` the short probes (XLA's DotMerger off against on, the one-seed update, FS-DDPG in float32).
+# (those session 42 did not reach), and a later `continue` the short probes (XLA's DotMerger off against on, the
+# one-seed update, FS-DDPG in float32).
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
