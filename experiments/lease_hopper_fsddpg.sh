@@ -84,9 +84,10 @@ if [[ $what == measure ]]; then
   # HalfCheetah magnitudes made on the CPU at the grids' solver caps, 8 / 8, to save the lease their rollouts);
   # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training (device_job.sh caps it by what is left)
   job=${JSNN_JOB_SECONDS:-540}
-  # $kernel: the faster kernel that passed the gate (pallas if pallas_prefetch failed it), for every FS-DDPG model
-  # grid calls so far (2 once they finished): a call stopped part way leaves its grids on the warm machine, and
-  # the next runs only those without a CSV; after two tries, or one that finished, the probes
+  # $kernel, for every FS-DDPG model: start's choice, the faster kernel that passed the gate (with JSNN_PROBE5=0
+  # the gated one untimed; pallas if pallas_prefetch failed the gate).
+  # tries: grid calls so far (2 once they finished): a call stopped part way leaves its grids on the warm machine,
+  # and the next runs only those without a CSV; after two tries, or one that finished, the probes
   tries=$(cat "$state/jsnn-grid-tries" 2>/dev/null || echo 0)
   if (( tries < 2 )); then
     echo $((tries + 1)) >"$state/jsnn-grid-tries"
