@@ -12,9 +12,10 @@
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
-# none, the gated kernel), then `continue` runs robustness.py over the study's experiments on the shipped models
-# (those session 42 did not reach), and a later `continue` the short probes (XLA's DotMerger off against on, the
-# one-seed update, FS-DDPG in float32).
+# none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision
+# check (FS-DDPG Hopper to 100k steps in float32, then at the default), then XLA's deterministic ops on a
+# HalfCheetah grid and pallas_lean's one-seed update. (Until session 44 the steps were issue 6's grids and the
+# short probes: all done on an H100 in session 44, BENCHMARKS.md.)
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
@@ -71,7 +72,7 @@ if [[ $mode == start ]]; then
     echo "measure $(faster "$state/jsnn-probe5.txt")" >"$choice"
   fi
   echo "gate: $gate; one seed: $k1 $ms1 ms (threshold $threshold); choice: $(cat "$choice")" | tee -a "$out/log.txt"
-  [[ $(cat "$choice") == measure* ]] && { echo "no training this lease: next, continue (the grids)" \
+  [[ $(cat "$choice") == measure* ]] && { echo "no training this lease: next, continue (the measure path)" \
     | tee -a "$out/log.txt"; exit 0; }
 elif [[ $mode != continue ]]; then
   echo "usage: lease_hopper_fsddpg.sh start|continue" >&2; exit 2
@@ -79,42 +80,35 @@ fi
 [[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start)" >&2; exit 2; }
 read -r what kernel <"$choice"
 if [[ $what == measure ]]; then
-  # the first continue: the study's grids that session 42's H100 lease did not reach (issue 6; its four Hopper
-  # grids, timings and GPU-made Hopper magnitudes are in docs/gpu-runs/session42-h100/robustness/, with the
-  # HalfCheetah magnitudes made on the CPU at the grids' solver caps, 8 / 8, to save the lease their rollouts);
-  # the next: the short probes (issue 7). JSNN_JOB_SECONDS as for training (device_job.sh caps it by what is left)
-  job=${JSNN_JOB_SECONDS:-540}
-  # $kernel, for every FS-DDPG model: start's choice, the faster kernel that passed the gate (with JSNN_PROBE5=0
-  # the gated one untimed; pallas if pallas_prefetch failed the gate).
-  # tries: grid calls so far (2 once they finished): a call stopped part way leaves its grids on the warm machine,
-  # and the next runs only those without a CSV; after two tries, or one that finished, the probes
-  tries=$(cat "$state/jsnn-grid-tries" 2>/dev/null || echo 0)
-  if (( tries < 2 )); then
-    echo $((tries + 1)) >"$state/jsnn-grid-tries"
-    prev=docs/gpu-runs/session42-h100/robustness
-    grids="hop-impulse-top-vel hop-impulse-height-angle hop-mass hc-awgn-fronttip hc-awgn-back-vel"
-    grids+=" hc-awgn-back-angle hc-impulse-back-angle hc-impulse-front-vel hc-mass hc-stiffness"
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "mkdir -p runs/robustness-gpu && cp -n $prev/*.csv $prev/timing.json $prev/magnitudes_hopper.json \
-      runs/robustness-gpu/ && cp -n $prev/magnitudes_halfcheetah-cpu-solver8.json \
-      runs/robustness-gpu/magnitudes_halfcheetah.json || exit 1; todo=; for g in $grids; do \
-      [[ -f runs/robustness-gpu/\$g.csv ]] || todo+=\" \$g\"; done; [[ -n \$todo ]] || exit 0; \
-      time python3 experiments/robustness.py --experiment \$todo --models models/hopper-ddpg models/hopper-fsddpg \
-      models/halfcheetah-ddpg models/halfcheetah-fsddpg --neuron-kernel $kernel --out runs/robustness-gpu"
-    rc=$?
-    (( rc == 0 )) && echo 2 >"$state/jsnn-grid-tries"
-    exit $rc
-  fi
-  # XLA's DotMerger off against on, alternated in one call (session 42: ~9 % less per update, but across calls);
-  # the one-seed update on an H100; the FS-DDPG training row in float32 before the second on/off pair
-  kernels=pallas
-  [[ $kernel != pallas ]] && kernels+=" $kernel"
-  p="python3 experiments/diagnose/kernel_probe.py --kernels $kernels --scan 5 --repeats 2"
-  off="XLA_FLAGS=--xla_gpu_dot_merger_threshold_mb=0"
+  # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine):
+  # (1, 2) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as float32: FS-DDPG
+  # on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it compares with session
+  # 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from its checkpoint.
+  # (3) whether XLA's deterministic GPU ops make a HalfCheetah grid repeat itself (session 44: two identical runs
+  # on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not at all), twice with them and
+  # twice without, the compilation cache off; then the one-seed update of pallas_lean beside $kernel.
+  # (The 14 robustness grids, session 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
+  job=${JSNN_JOB_SECONDS:-480}
+  (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
+  for precision in float32 default; do
+    run=runs/precision/$precision
+    [[ -f $run/final_eval.json ]] && continue
+    resume=""
+    [[ -f $run/checkpoints/LATEST ]] && resume=--resume
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh python3 \
+      experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
+      --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \
+      --set "matmul_precision=$precision" --out "$run" --no-progress --max-minutes "$(((job - 60) / 60))" $resume
+    exit $?
+  done
+  mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
+  hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
+    models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
+  det="XLA_FLAGS=--xla_gpu_deterministic_ops=true"
   JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-    "$p --seeds 5; $off $p --seeds 5; $p --seeds 1; python3 experiments/bench_train.py --algos fsddpg \
-    --neuron-kernels $kernel --envs-per-seed 40 --chunk-steps 4000 --chunks 2 --set matmul_precision=float32; \
-    $p --seeds 5; $off $p --seeds 5"
+    "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $det $hc --out runs/determinism/on\$i; \
+    $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+    python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"
   exit $?
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause

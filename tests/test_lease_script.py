@@ -34,6 +34,13 @@ if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
   echo "TRAIN SEED_RUNS=${JSNN_SEED_RUNS:-} RUNS=${JSNN_RUNS:-} JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit 0
 fi
+if [[ " $* " == *" experiments/train.py "* ]]; then  # the precision check: stopped (FAKE_TRAIN_RC) or finished
+  echo "TRAIN JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
+  out=$(sed -E 's/.*--out ([^ ]+).*/\\1/' <<<"$*")
+  mkdir -p "$out/checkpoints" && touch "$out/checkpoints/LATEST"
+  [[ ${FAKE_TRAIN_RC:-0} == 0 ]] && echo "{}" > "$out/final_eval.json"
+  exit "${FAKE_TRAIN_RC:-0}"
+fi
 if [[ "$*" == *robustness.py* || "$*" == *bench_train.py* ]]; then
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit "${FAKE_MEASURE_RC:-0}"
@@ -119,35 +126,41 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert choice == "measure pallas"
     assert not any(x.startswith("TRAIN") for x in lines)
     assert any("--seeds 5" in x and "pallas_lean" in x for x in lines)  # issue 7's three kernels for 5 seeds
-    # the first continue: the grids session 42 did not reach; the second: the short probes; neither trains
-    r, lines, _ = lease("continue")
-    assert r.returncode == 0, r.stderr
-    measure = [x for x in lines if x.startswith("MEASURE")]
-    assert len(measure) == 1 and "hc-stiffness" in measure[0] and "hop-awgn-top-vel " not in measure[0]
-    # session 42's grids, timings and magnitudes go in first, from files that exist
-    for f in ("timing.json", "magnitudes_hopper.json", "magnitudes_halfcheetah-cpu-solver8.json"):
-        assert (REPO / "docs/gpu-runs/session42-h100/robustness" / f).is_file() and f in measure[0]
-    assert 500 <= int(measure[0].split("JOB=")[1].split()[0]) <= 540
+    # continue 1 and 2: the precision check, float32 then the default, 5 seeds to 100k in the shipped layout
+    for precision in ("float32", "default"):
+        r, lines, _ = lease("continue")
+        assert r.returncode == 0, r.stderr
+        train = _train_call(lines)
+        for arg in (f"matmul_precision={precision}", "total_steps=100000", "--seeds 5", "envs_per_seed=40",
+                    "early_steps=10000", "neuron_kernel=pallas ", f"--out runs/precision/{precision} "):
+            assert arg in train + " ", (arg, train)
+        assert "--resume" not in train and 430 <= int(train.split("JOB=")[1].split()[0]) <= 480
+    # continue 3: the determinism check and pallas_lean's one-seed update; nothing trains
     r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
-    assert len(measure) == 1 and "JOB=300 " in measure[0]
-    assert measure[0].count("dot_merger_threshold_mb=0") == 2 and "--seeds 1" in measure[0]
-    assert not any(x.startswith("TRAIN") for x in lines)
+    assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
+    assert measure[0].count("xla_gpu_deterministic_ops=true") == 1 and "for i in 1 2" in measure[0]
+    assert "--kernels pallas pallas_lean" in measure[0] and "--seeds 1" in measure[0]
+    mags = measure[0].split("--magnitudes ")[1].split()[0]
+    assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
 
 
-def test_a_stopped_grid_call_is_tried_once_more_then_the_probes_run_with_the_gated_kernel(lease):
+def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_kernel(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
     assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
-    for _ in range(2):  # stopped by the job's limit: the next continue runs the grids again (those left)
-        r, lines, _ = lease("continue", FAKE_MEASURE_RC="124")
-        measure = [x for x in lines if x.startswith("MEASURE")]
-        assert r.returncode == 124 and len(measure) == 1 and "hc-stiffness" in measure[0]
-        assert "--neuron-kernel pallas " in measure[0] and "pallas_prefetch" not in measure[0]
+    r, lines, _ = lease("continue", FAKE_TRAIN_RC="124")  # stopped by the job's limit, its checkpoint kept
+    assert r.returncode == 124 and "--resume" not in _train_call(lines)
+    r, lines, _ = lease("continue")
+    train = _train_call(lines)
+    assert r.returncode == 0 and "matmul_precision=float32" in train and train.endswith("--resume")
+    r, lines, _ = lease("continue")
+    train = _train_call(lines)
+    assert "matmul_precision=default" in train and "--resume" not in train and "pallas_prefetch" not in train
     r, lines, _ = lease("continue")
     measure = [x for x in lines if x.startswith("MEASURE")]
-    assert r.returncode == 0 and len(measure) == 1 and "dot_merger" in measure[0]
-    assert "--kernels pallas --scan" in measure[0] and "pallas_prefetch" not in measure[0]
+    assert r.returncode == 0 and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
+    assert "pallas_prefetch" not in measure[0]
 
 
 def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):
