@@ -184,3 +184,21 @@ def test_hlo_traffic_groups_the_loop_bodys_outputs_by_kind(tmp_path, capsys):
     assert hlo_traffic.kind("loop_dynamic_update_slice_fusion", "fusion", "") == "other"
     assert hlo_traffic.main([str(path), "--computation", "nope"]) == 2
     assert "no computation 'nope'" in capsys.readouterr().err
+
+
+def test_scatter_adds_counts_only_scatters_that_add():
+    """An indexed addition (`.at[].add`, repeated indices) compiles to a scatter that adds; an indexed store
+    (`.at[].set`) to one that does not; a program without either has none."""
+    import jax
+    import jax.numpy as jnp
+
+    scatter_adds = load_script("experiments/diagnose/scatter_adds.py")
+    idx = jnp.array([0, 2, 0])
+
+    def compiled(f):
+        return jax.jit(f).lower(jnp.arange(5.0), jnp.ones(3)).compile().as_text()
+
+    assert scatter_adds.scatter_counts(compiled(lambda x, v: x.at[idx].add(v))) == (1, 1)
+    total, adds = scatter_adds.scatter_counts(compiled(lambda x, v: x.at[idx].set(v)))
+    assert adds == 0 and total <= 1  # a store may be rewritten, never into an addition
+    assert scatter_adds.scatter_counts(compiled(lambda x, v: x * 2.0 + v.sum())) == (0, 0)
