@@ -86,7 +86,8 @@ if [[ $what == measure ]]; then
   # 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from its checkpoint.
   # (3) whether XLA's deterministic GPU ops make a HalfCheetah grid repeat itself (session 44: two identical runs
   # on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not at all), twice with them and
-  # twice without, the compilation cache off; then the one-seed update of pallas_lean beside $kernel.
+  # twice without, the compilation cache off, and the scatter-adds in the GPU's programs of the robots' steps
+  # (diagnose/scatter_adds.py); then the one-seed update of pallas_lean beside $kernel.
   # (The 14 robustness grids, session 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
   (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
@@ -108,6 +109,7 @@ if [[ $what == measure ]]; then
   JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
     "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $det $hc --out runs/determinism/on\$i; \
     $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+    python3 experiments/diagnose/scatter_adds.py --batch 1260; \
     python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"
   exit $?
 fi
