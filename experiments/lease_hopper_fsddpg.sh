@@ -14,8 +14,9 @@
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
 # none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision
 # check (FS-DDPG Hopper to 100k steps in float32, then at the default), then XLA's deterministic ops on a
-# HalfCheetah grid and pallas_lean's one-seed update. (Until session 44 the steps were issue 6's grids and the
-# short probes: all done on an H100 in session 44, BENCHMARKS.md.)
+# HalfCheetah grid and pallas_lean's one-seed update, then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds
+# (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in session
+# 44, BENCHMARKS.md.)
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
@@ -47,7 +48,7 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-grid-tries"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-determinism-done"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -88,30 +89,37 @@ if [[ $what == measure ]]; then
   # on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not at all), twice with them and
   # twice without, the compilation cache off, and the scatter-adds in the GPU's programs of the robots' steps
   # (diagnose/scatter_adds.py); then the one-seed update of pallas_lean beside $kernel.
+  # (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, as
+  # far as the lease goes (below the measure path). What comes back is finalized here (train.py --finalize).
   # (The 14 robustness grids, session 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
-  (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
   for precision in float32 default; do
     run=runs/precision/$precision
     [[ -f $run/final_eval.json ]] && continue
     resume=""
     [[ -f $run/checkpoints/LATEST ]] && resume=--resume
+    (( job > limit - SECONDS - 120 )) && job=$((limit - SECONDS - 120))  # the pause after SIGTERM: below
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh python3 \
       experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
       --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \
       --set "matmul_precision=$precision" --out "$run" --no-progress --max-minutes "$(((job - 60) / 60))" $resume
     exit $?
   done
-  mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
-  hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
-    models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
-  det="XLA_FLAGS=--xla_gpu_deterministic_ops=true"
-  JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-    "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $det $hc --out runs/determinism/on\$i; \
-    $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
-    python3 experiments/diagnose/scatter_adds.py --batch 1260; \
-    python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"
-  exit $?
+  if [[ ! -f $state/jsnn-determinism-done ]]; then
+    (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
+    mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
+    hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
+      models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
+    det="XLA_FLAGS=--xla_gpu_deterministic_ops=true"
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $det $hc --out runs/determinism/on\$i; \
+      $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+      python3 experiments/diagnose/scatter_adds.py --batch 1260; \
+      python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"
+    rc=$?
+    (( rc == 0 )) && touch "$state/jsnn-determinism-done"
+    exit $rc
+  fi
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause
 # after the SIGTERM (last chunk, evaluation, checkpoint), the 15-s kill and the packing (session 37: a 215-s job took
@@ -129,8 +137,7 @@ common=(--set envs_per_seed=40 --set early_steps=10000 --set "neuron_kernel=$ker
 if [[ $what == seed ]]; then
   JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_SEED_RUNS=5 JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
     bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
-else
-  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_RUNS=runs/beta1 JSNN_MODELS=runs/beta1/models JSNN_ALGOS=fsddpg \
-    bash experiments/device_job.sh bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}" \
-    --set surrogate_beta=1
+else  # the measure path's last step: HalfCheetah FS-DDPG, 5 seeds, 8 environments per seed (the GPU default)
+  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
+    bash experiments/reproduce.sh halfcheetah "$minutes" -- --set "neuron_kernel=$kernel"
 fi

@@ -144,6 +144,12 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert "--kernels pallas pallas_lean" in measure[0] and "--seeds 1" in measure[0] and "scatter_adds" in measure[0]
     mags = measure[0].split("--magnitudes ")[1].split()[0]
     assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
+    # every later continue: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, for the rest of the lease
+    for _ in range(2):
+        r, lines, _ = lease("continue")
+        train = _train_call(lines)
+        assert r.returncode == 0 and "reproduce.sh halfcheetah " in train and "SEED_RUNS= " in train
+        assert "neuron_kernel=pallas" in train and "envs_per_seed" not in train and "matmul_precision" not in train
 
 
 def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_kernel(lease):
@@ -157,10 +163,16 @@ def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_
     r, lines, _ = lease("continue")
     train = _train_call(lines)
     assert "matmul_precision=default" in train and "--resume" not in train and "pallas_prefetch" not in train
+    for rc in (124, 0):  # the determinism step stopped part way is run again, then never
+        r, lines, _ = lease("continue", FAKE_MEASURE_RC=str(rc))
+        measure = [x for x in lines if x.startswith("MEASURE")]
+        assert r.returncode == rc and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
+        assert "pallas_prefetch" not in measure[0]
     r, lines, _ = lease("continue")
-    measure = [x for x in lines if x.startswith("MEASURE")]
-    assert r.returncode == 0 and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
-    assert "pallas_prefetch" not in measure[0]
+    assert "reproduce.sh halfcheetah " in _train_call(lines) and "pallas_prefetch" not in _train_call(lines)
+    assert lease("start", FAKE_MS1="1.15 1.00")[0].returncode == 0  # a new start forgets the determinism step
+    r, lines, _ = lease("continue")
+    assert not any(x.startswith("TRAIN") for x in lines) and any(x.startswith("MEASURE") for x in lines)
 
 
 def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):
