@@ -12,6 +12,8 @@ compiled program per experiment, and writes to --out (results/robustness/):
     magnitudes_<robot>.json   E19 magnitudes M from the DDPG models' unperturbed rollouts (cached)
     timing.json         seconds (the compiled run), compile_seconds, batch, env-steps/s and the device (`numerics`)
                         per experiment
+    overview.png        every grid in --out at a glance: relative return over c, one panel each (`--overview`
+                        redraws it alone)
 
 Experiments: `--experiment all` (SPEC's table), `--list`, ids of the registry; add your own with
 `--experiments-file FILE.yaml` (see experiments/configs/robustness_experiments.yaml) or
@@ -76,6 +78,9 @@ def parse_args(argv=None):
                    help="how the loaded FS-DDPG models' spiking layers run (jsnn.neurons.KERNELS; default: the "
                         "fast one on this machine, jsnn.neurons.host_kernel)")
     p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--overview", action="store_true",
+                   help="only redraw overview.png (every grid's relative-return curves, one panel each) from the "
+                        "summaries already in --out, and exit")
     p.add_argument("--time-twice", action="store_true",
                    help="run each compiled grid twice and report the second run's time (a warm one), for benchmarks; "
                         "compilation is timed apart either way (compile_seconds)")
@@ -173,10 +178,16 @@ def main(argv=None, agents=None):
             print(f"{e.id:28s} {e.robot:12s} {e.kind:13s} indices={list(e.indices)} {grid} "
                   f"({e.num_conditions()} conditions) {e.fixed_description()}")
         return 0
+    out = pathlib.Path(args.out)
+    if args.overview:
+        path = rb.overview_figure(list(registry.values()), out)
+        if path is None:
+            raise SystemExit(f"--overview: fewer than two experiments' summaries (<id>_summary.csv) in {out}")
+        print(f"-> {path}")
+        return 0
     if not selected:
         raise SystemExit("nothing to run: pass --experiment ID [ID ...] | all, --custom or --experiments-file "
                          "(--list shows the registry)")
-    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     timing_file = out / "timing.json"
     timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
@@ -244,6 +255,9 @@ def main(argv=None, agents=None):
             results.append(res)
     timing["_last_run"] = {"experiments": [e.id for e in selected], "seconds": time.perf_counter() - t_all}
     atomic_write_text(timing_file, json.dumps(timing, indent=2) + "\n")
+    overview = None if args.no_figures else rb.overview_figure(list(registry.values()), out)
+    if overview is not None:
+        print(f"overview of the grids in {out}: {overview}")
     print(f"done: {len(results)} experiment(s) in {time.perf_counter() - t_all:.1f} s -> {out}")
     return results
 

@@ -71,6 +71,37 @@ def robustness_curves_figure(curves: Mapping[str, Mapping[str, Any]], xlabel: st
     return fig
 
 
+def robustness_overview_figure(panels: Sequence[tuple[str, str, Mapping[str, Mapping[str, Any]]]], ncols: int = 4):
+    """Small multiples, one panel per experiment: return relative to the unperturbed return over c, one line per
+    agent with a shaded band of +- std over seeds (the right panel of `robustness_curves_figure`, for many grids
+    at a glance). ``panels`` holds (title, x label, curves) with ``curves`` as in `robustness_curves_figure`."""
+    if not panels:
+        raise ValueError("robustness_overview_figure: no panels")
+    ncols = max(1, min(ncols, len(panels)))
+    nrows = -(-len(panels) // ncols)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.6 * ncols, 2.9 * nrows), squeeze=False, layout="constrained")
+    agents = list(dict.fromkeys(a for _, _, curves in panels for a in curves))
+    for ax, (title, xlabel, curves) in zip(axes.flat, panels):
+        for label, cv in curves.items():
+            color = f"C{agents.index(label)}"
+            c, m, s = (np.asarray(cv[k], float) for k in ("c", "relative", "relative_std"))
+            ax.plot(c, m, marker="o", ms=2, lw=1.2, color=color, label=label)
+            ax.fill_between(c, m - s, m + s, color=color, alpha=0.2)
+        ax.axhline(1.0, color="gray", ls=":", lw=1)
+        ax.set_xscale("log")
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(panels):]:
+        ax.set_visible(False)
+    for row in axes:
+        row[0].set_ylabel("relative return", fontsize=8)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside upper center", ncols=len(labels), fontsize=9)
+    return fig
+
+
 def robustness_heatmaps_figure(grids: Mapping[str, Mapping[str, np.ndarray]], c_values: Sequence[float],
                                p_values: Sequence[float], title: str = ""):
     """p x c heatmaps, absolute return (top row) and relative to the unperturbed return (bottom row), one

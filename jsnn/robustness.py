@@ -897,7 +897,53 @@ def read_csv(path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def read_summary(path) -> list[dict[str, Any]]:
+    """A `<id>_summary.csv` back as typed rows (as `summary_rows` makes them): c and p floats (nan where empty),
+    unperturbed a bool, counts ints, the statistics floats (nan where empty)."""
+    rows = []
+    for r in read_csv(path):
+        try:
+            t = dict(r, condition=int(r["condition"]), seeds=int(r["seeds"]), unperturbed=r["unperturbed"] == "1")
+            for k in ("c", "p", "return_mean", "return_std", "relative_mean", "relative_std", "episode_std_mean",
+                      "length_mean"):
+                t[k] = float(r[k]) if r[k] != "" else math.nan
+        except (KeyError, ValueError) as e:
+            raise ExperimentError(f"{path}: not a robustness summary CSV ({e!r})") from None
+        rows.append(t)
+    return rows
+
+
 # ---------------------------------------------------------------------------------------------- figures
+def _xlabel(exp: Experiment) -> str:
+    if exp.kind == "awgn":
+        return "c (noise variance = c * M_i)"
+    if exp.kind == "impulse":
+        return f"c (impulse amplitude c * M_i), p = {max(exp.p) if exp.p else ''}"
+    return f"{exp.kind} factor c"
+
+
+def overview_figure(experiments: Sequence[Experiment], out_dir) -> Optional[pathlib.Path]:
+    """`overview.png` in `out_dir`: the relative-return curves of every experiment of `experiments` whose
+    `<id>_summary.csv` is there, one panel each (impulse grids: the curve at the largest p, as in `figures`);
+    None where fewer than two are."""
+    from jsnn import plotting
+
+    out_dir = pathlib.Path(out_dir)
+    panels = []
+    for exp in experiments:
+        path = out_dir / f"{exp.id}_summary.csv"
+        if path.is_file():
+            short = {"awgn": "AWGN c", "impulse": f"impulse c (p = {max(exp.p) if exp.p else ''})"}
+            panels.append((exp.id, short.get(exp.kind, f"{exp.kind} factor c"), curve_points(exp, read_summary(path))))
+    if len(panels) < 2:
+        return None
+    fig = plotting.robustness_overview_figure(panels)
+    path = out_dir / "overview.png"
+    fig.savefig(path, dpi=110)
+    plotting.plt.close(fig)
+    return path
+
+
 def curve_points(exp: Experiment, summary: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
     """Per agent, the points of the curves over c (c, mean, std, relative, relative_std; sorted by c) and the
     unperturbed reference (mean, std). 2-D grids: the curve at the largest p. A physics sweep includes the
@@ -944,9 +990,7 @@ def figures(exp: Experiment, summary: Sequence[Mapping[str, Any]], out_dir) -> l
         fig.savefig(paths[-1], dpi=120)
         plotting.plt.close(fig)
     curves = curve_points(exp, summary)
-    xlabel = {"awgn": "c (noise variance = c * M_i)", "impulse": f"c (impulse amplitude c * M_i), p = {max(exp.p) if exp.p else ''}"}.get(
-        exp.kind, f"{exp.kind} factor c")
-    fig = plotting.robustness_curves_figure(curves, xlabel=xlabel, title=title,
+    fig = plotting.robustness_curves_figure(curves, xlabel=_xlabel(exp), title=title,
                                             reference_line=exp.is_noise)
     paths.append(out_dir / f"{exp.id}.png")
     fig.savefig(paths[-1], dpi=120)

@@ -104,6 +104,26 @@ def test_end_to_end_csv_schema_and_figures(run1):
     assert timing["tiny-awgn"]["neuron_kernels"] == {"fsddpg": "scan"}  # which kernel ran the spiking models
 
 
+def test_overview_figure_from_the_summaries(cli, run1, tmp_path):
+    out, res = run1
+    rows = rb.read_summary(out / "tiny-awgn_summary.csv")  # typed back as summary_rows made them
+    assert rows[0]["unperturbed"] is True and rows[1]["unperturbed"] is False and np.isnan(rows[0]["p"])
+    assert rows[2]["c"] == 10.0 and rows[2]["seeds"] == 2
+    np.testing.assert_allclose(rows[2]["relative_mean"], np.nanmean(rb.relative_returns(
+        res["tiny-awgn"].grid.returns[rows[2]["agent"]])[:, 2]), rtol=1e-6)
+    assert rb.curve_points(res["tiny-awgn"].experiment, rows)["ddpg"]["c"].tolist() == [0.0, 10.0]
+    # the run drew the overview of both grids; --overview redraws it from the CSVs alone, without models
+    assert (out / "overview.png").is_file()
+    (out / "overview.png").unlink()
+    assert cli.main(["--custom", AWGN, "--custom", IMPULSE, "--out", str(out), "--overview"]) == 0
+    assert (out / "overview.png").is_file()
+    with pytest.raises(SystemExit, match="fewer than two"):
+        cli.main(["--overview", "--out", str(tmp_path)])
+    (tmp_path / "bad_summary.csv").write_text("agent,c\nddpg,1\n")
+    with pytest.raises(rb.ExperimentError, match="not a robustness summary"):
+        rb.read_summary(tmp_path / "bad_summary.csv")
+
+
 def test_gymnasium_spot_check(run1):
     out, _ = run1
     rows = _rows(out / "tiny-awgn_gymnasium.csv")
