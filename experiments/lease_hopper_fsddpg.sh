@@ -17,6 +17,9 @@
 # HalfCheetah grid and pallas_lean's one-seed update, then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds
 # (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in session
 # 44, BENCHMARKS.md.)
+# On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
+# protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
+# trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
 # (Until session 41 this fallback was the beta A/B, surrogate_beta=1 on 5 seeds: on the CPU beta 1 saturated the
 # actor on both robots, RESULTS.md, so a GPU run of it would mostly confirm that.) The choice is kept in
 # /tmp/jsnn-lease-choice for `continue`. (tests/test_lease_script.py runs this with a stand-in device_job.sh.)
@@ -43,6 +46,8 @@ faster() {
   else echo pallas; fi
 }
 
+# GPUs on this machine (JSNN_GPUS for tests): with 5 or more, start chooses the whole 5-seed run (below)
+gpus=${JSNN_GPUS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}
 if [[ $mode == start ]]; then
   probe="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
@@ -63,7 +68,10 @@ if [[ $mode == start ]]; then
   k1=pallas ms1=""
   p1=$state/jsnn-probe1.txt
   if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
-  if [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
+  [[ -f $p1 || $gate != ok ]] || k1=pallas_prefetch
+  if (( gpus >= 5 )); then  # one seed per GPU: the 5-seed run trains at the one-seed speed (jsnn/sharding.py)
+    echo "full $k1" >"$choice"
+  elif [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
     echo "seed $k1" >"$choice"
   elif [[ ${JSNN_PROBE5:-1} == 0 ]]; then  # too little device time for it too: the kernel that passed the gate
     if [[ $gate == ok ]]; then echo "measure pallas_prefetch" >"$choice"; else echo "measure pallas" >"$choice"; fi
@@ -136,6 +144,9 @@ minutes=$(python3 -c "print(round(($job - 60) / 60, 2))")
 common=(--set envs_per_seed=40 --set early_steps=10000 --set "neuron_kernel=$kernel")
 if [[ $what == seed ]]; then
   JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_SEED_RUNS=5 JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
+    bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
+elif [[ $what == full ]]; then  # 5 seeds in one run, its seed axis sharded one seed per GPU; resumed each call
+  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
     bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
 else  # the measure path's last step: HalfCheetah FS-DDPG, 5 seeds, 8 environments per seed (the GPU default)
   JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_ALGOS=fsddpg bash experiments/device_job.sh \

@@ -67,7 +67,7 @@ def lease(tmp_path):
     base = {"PATH": f"{real_bin}:{os.environ['PATH']}", "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
             "CALLS": str(calls), "OUT": str(tmp_path / "out"), "JSNN_LEASE_STATE": str(tmp_path / "state"),
             "FAKE_GATE": "9 passed, 17 deselected, 92 warnings in 40.1s", "FAKE_MS1": "1.15 0.80",
-            "FAKE_MS5": "1.70 1.50", "FAKE_FINITE": "True"}
+            "FAKE_MS5": "1.70 1.50", "FAKE_FINITE": "True", "JSNN_GPUS": "1"}
     (tmp_path / "state").mkdir()
 
     def run(mode, **env):
@@ -199,3 +199,18 @@ def test_no_5_seed_probe_when_even_that_does_not_fit(lease):
     assert choice == "measure pallas_prefetch" and not any("kernel_probe" in x for x in lines)
     r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0", JSNN_PROBE5="0", FAKE_GATE="1 failed, 8 passed in 4s")
     assert r.returncode == 0 and choice == "measure pallas"
+
+
+def test_five_or_more_gpus_train_the_whole_5_seed_run_sharded(lease):
+    for env in ({}, {"FAKE_MS1": "1.15 1.00"}, {"JSNN_ONE_SEED_MS": "0"}):  # whatever one seed's update takes
+        r, lines, choice = lease("start", JSNN_GPUS="8", **env)
+        assert r.returncode == 0, r.stderr
+        assert choice == "full pallas_prefetch", env
+        train = _train_call(lines)
+        assert "SEED_RUNS= " in train and "reproduce.sh hopper " in train and "envs_per_seed=40" in train
+        assert "neuron_kernel=pallas_prefetch" in train and not any("--seeds 5" in x for x in lines)
+    r, lines, _ = lease("continue", JSNN_GPUS="8")  # resumed by reproduce.sh on the warm machine
+    assert r.returncode == 0 and "reproduce.sh hopper " in _train_call(lines)
+    r, lines, choice = lease("start", JSNN_GPUS="8", JSNN_ONE_SEED_MS="0", FAKE_GATE="1 failed, 8 passed in 4s")
+    assert choice == "full pallas" and "neuron_kernel=pallas " in _train_call(lines) + " "
+    assert lease("start", JSNN_GPUS="4")[2] == "seed pallas_prefetch"  # 4 GPUs: 2 seeds on some, as one GPU does
