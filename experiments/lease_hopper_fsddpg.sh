@@ -107,6 +107,8 @@ if [[ $what == measure ]]; then
     resume=""
     [[ -f $run/checkpoints/LATEST ]] && resume=--resume
     (( job > limit - SECONDS - 120 )) && job=$((limit - SECONDS - 120))  # the pause after SIGTERM: below
+    (( job < 180 )) && { echo "only $((limit - SECONDS)) s left in this call: no training started" \
+      | tee -a "$out/log.txt"; exit 3; }
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh python3 \
       experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
       --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \

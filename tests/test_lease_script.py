@@ -155,6 +155,8 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
 def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_kernel(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
     assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
+    r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="250")  # too little left in the call for a training step
+    assert r.returncode == 3 and not lines
     r, lines, _ = lease("continue", FAKE_TRAIN_RC="124")  # stopped by the job's limit, its checkpoint kept
     assert r.returncode == 124 and "--resume" not in _train_call(lines)
     r, lines, _ = lease("continue")
