@@ -93,10 +93,10 @@ if [[ $what == measure ]]; then
   # (1, 2) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as float32: FS-DDPG
   # on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it compares with session
   # 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from its checkpoint.
-  # (3) whether XLA's deterministic GPU ops make a HalfCheetah grid repeat itself (session 44: two identical runs
-  # on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not at all), twice with them and
-  # twice without, the compilation cache off, and the scatter-adds in the GPU's programs of the robots' steps
-  # (diagnose/scatter_adds.py); then the one-seed update of pallas_lean beside $kernel.
+  # (3) whether XLA's deterministic GPU ops (robustness.py --deterministic) make a HalfCheetah grid repeat itself
+  # (session 44: two identical runs on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not
+  # at all), twice with them and twice without, the compilation cache off, and the scatter-adds in the GPU's
+  # programs of the robots' steps (diagnose/scatter_adds.py); then the one-seed update of pallas_lean.
   # (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, as
   # far as the lease goes (below the measure path). What comes back is finalized here (train.py --finalize).
   # (The 14 robustness grids, session 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
@@ -120,9 +120,8 @@ if [[ $what == measure ]]; then
     mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
     hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
       models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
-    det="XLA_FLAGS=--xla_gpu_deterministic_ops=true"
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $det $hc --out runs/determinism/on\$i; \
+      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $hc --deterministic --out runs/determinism/on\$i; \
       $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
       python3 experiments/diagnose/scatter_adds.py --batch 1260; \
       python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import pathlib
 import sys
 import time
@@ -42,6 +43,13 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 _ENVS: dict = {}  # robot -> env, reused across calls so compiled programs are reused too
+DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
+
+
+def deterministic_xla_flags(flags: str) -> str:
+    """XLA_FLAGS with XLA's deterministic GPU ops added (`--deterministic`): scatters without atomic additions,
+    no autotuning (XLA's notes on determinism name scatter among the GPU's nondeterministic ops)."""
+    return flags if DETERMINISTIC_FLAG in flags.split() else f"{flags} {DETERMINISTIC_FLAG}".strip()
 
 
 def parse_args(argv=None):
@@ -77,6 +85,10 @@ def parse_args(argv=None):
     p.add_argument("--neuron-kernel", default=None, metavar="KERNEL",
                    help="how the loaded FS-DDPG models' spiking layers run (jsnn.neurons.KERNELS; default: the "
                         "fast one on this machine, jsnn.neurons.host_kernel)")
+    p.add_argument("--deterministic", action="store_true",
+                   help="XLA's deterministic GPU ops (%s), for grids that repeat bit for bit on a GPU, where "
+                        "HalfCheetah's do not otherwise (RESULTS.md, session 44); slower. XLA reads its flags when "
+                        "JAX starts, so give it on the command line (or set XLA_FLAGS)" % DETERMINISTIC_FLAG)
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--overview", action="store_true",
                    help="only redraw overview.png (every grid's relative-return curves, one panel each) from the "
@@ -164,13 +176,17 @@ def main(argv=None, agents=None):
     from jsnn.neurons import KERNELS
 
     args = parse_args(argv)
+    if args.deterministic and DETERMINISTIC_FLAG not in os.environ.get("XLA_FLAGS", "").split():
+        raise SystemExit(f"--deterministic: XLA_FLAGS lacks {DETERMINISTIC_FLAG}, and JAX has started: give "
+                         "--deterministic on the command line, or set XLA_FLAGS before JAX starts")
     if args.neuron_kernel is not None and args.neuron_kernel not in KERNELS:
         raise SystemExit(f"--neuron-kernel {args.neuron_kernel!r} is unknown; known: {list(KERNELS)}")
     for name, default in (("solver_iterations", rb.EVAL_SOLVER_ITERATIONS), ("ls_iterations", rb.EVAL_LS_ITERATIONS)):
         if getattr(args, name) is None:
             setattr(args, name, default)
         elif getattr(args, name) < 0:
-            raise SystemExit(f"--{name.replace('_', '-')} must be >= 0 (0: the model file's), got {getattr(args, name)}")
+            raise SystemExit(f"--{name.replace('_', '-')} must be >= 0 (0: the model file's), "
+                             f"got {getattr(args, name)}")
     registry, selected = build_registry(args)
     if args.list:
         for e in registry.values():
@@ -263,6 +279,8 @@ def main(argv=None, agents=None):
 
 
 if __name__ == "__main__":
+    if "--deterministic" in sys.argv[1:]:  # before anything imports JAX
+        os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""))
     from envs import CpuBatchLimitError
     from jsnn.models import ModelLoadError
     from jsnn.robustness import ExperimentError

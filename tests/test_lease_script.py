@@ -140,7 +140,7 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
     assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
-    assert measure[0].count("xla_gpu_deterministic_ops=true") == 1 and "for i in 1 2" in measure[0]
+    assert measure[0].count("--deterministic") == 1 and "for i in 1 2" in measure[0]
     assert "--kernels pallas pallas_lean" in measure[0] and "--seeds 1" in measure[0] and "scatter_adds" in measure[0]
     mags = measure[0].split("--magnitudes ")[1].split()[0]
     assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository

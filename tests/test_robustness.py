@@ -124,6 +124,18 @@ def test_overview_figure_from_the_summaries(cli, run1, tmp_path):
         rb.read_summary(tmp_path / "bad_summary.csv")
 
 
+def test_deterministic_flag_is_added_once_and_only_before_jax_starts(cli, agents, tmp_path, monkeypatch):
+    flag = cli.DETERMINISTIC_FLAG
+    assert cli.deterministic_xla_flags("") == flag
+    assert cli.deterministic_xla_flags("--xla_foo=1") == f"--xla_foo=1 {flag}"
+    assert cli.deterministic_xla_flags(f"--xla_foo=1 {flag}") == f"--xla_foo=1 {flag}"  # not twice
+    # in a process whose JAX has started without it, --deterministic cannot take effect: a clear error, no grid
+    monkeypatch.setenv("XLA_FLAGS", "--xla_foo=1")
+    with pytest.raises(SystemExit, match="XLA_FLAGS lacks"):
+        cli.main(["--custom", AWGN, "--out", str(tmp_path), "--deterministic"], agents={ROBOT: agents})
+    assert not list(tmp_path.iterdir())
+
+
 def test_gymnasium_spot_check(run1):
     out, _ = run1
     rows = _rows(out / "tiny-awgn_gymnasium.csv")
