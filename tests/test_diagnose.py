@@ -6,6 +6,7 @@ import csv
 import pathlib
 
 import numpy as np
+import pytest
 
 from scripts import load_script
 
@@ -202,3 +203,21 @@ def test_scatter_adds_counts_only_scatters_that_add():
     total, adds = scatter_adds.scatter_counts(compiled(lambda x, v: x.at[idx].set(v)))
     assert adds == 0 and total <= 1  # a store may be rewritten, never into an addition
     assert scatter_adds.scatter_counts(compiled(lambda x, v: x * 2.0 + v.sum())) == (0, 0)
+
+
+@pytest.mark.slow  # ~30-60 s on a 2-core CPU: two robots' step programs compiled for one diagnosis
+def test_solver_work_counts_contacts_of_a_falling_hopper():
+    """A Hopper released from its start falls onto the floor within ~20 steps under zero actions: contacts
+    appear; an InvertedPendulum never touches anything."""
+    import jax
+    import jax.numpy as jnp
+
+    import envs
+
+    solver_work = load_script("experiments/diagnose/solver_work.py")
+    zero = lambda k, o: jnp.zeros((o.shape[0], 3))
+    mean, any_env, any_batch = solver_work.contact_counts(envs.make("hopper"), zero, jax.random.PRNGKey(0), 2, 40)
+    assert 0 < any_env <= any_batch <= 1 and mean > 0
+    pendulum = envs.make("inverted_pendulum")
+    one = lambda k, o: jnp.zeros((o.shape[0], 1))
+    assert solver_work.contact_counts(pendulum, one, jax.random.PRNGKey(0), 2, 5) == (0.0, 0.0, 0.0)
