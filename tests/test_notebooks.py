@@ -105,9 +105,9 @@ def test_notebooks_run_in_tiny_mode(tmp_path, monkeypatch):
     nb, t_robust = _run("robustness", robust_dir)
     out = robust_dir / "runs" / "robustness-notebook-grids"
     for f in ("nb-impulse.csv", "nb-impulse_summary.csv", "nb-impulse_heatmap.png", "nb-impulse.png",
-              "nb-mass.csv", "nb-mass.png"):
+              "nb-mass.csv", "nb-mass.png", "overview.png"):
         assert (out / f).is_file(), f
     text = _text(nb)
     assert "my-mass-under-noise" in text and "models of the run runs/quickstart-fsddpg-inverted_pendulum" in text
-    assert _images(nb) >= 3
+    assert _images(nb) >= 4  # the noise grid's heatmap and curves, the physics grid's curves, the overview
     print(f"notebooks in tiny mode: quickstart {t_quick:.0f} s + robustness {t_robust:.0f} s", file=sys.stderr)
