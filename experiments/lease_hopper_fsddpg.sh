@@ -38,12 +38,18 @@ ms() {
   awk -F'|' -v k="$1" '{g=$2; m=$6; f=$8; gsub(/ /, "", g); gsub(/ /, "", m); gsub(/ /, "", f)}
     g == k && m ~ /^[0-9.]+$/ && f == "True" {print m}' "$2" 2>/dev/null
 }
-# the faster of pallas and pallas_prefetch in table $1, prefetch only if the gate passed
+# the fastest kernel of table $1: pallas, or pallas_prefetch / pallas_lean (the 5-seed table's third; session 44's
+# H100 had it fastest at 5 seeds, session 42's slowest) only if the gate, which covers both, passed
 faster() {
-  local a b
-  a=$(ms pallas "$1"); b=$(ms pallas_prefetch "$1")
-  if [[ $gate == ok && -n $b && ( -z $a || $(python3 -c "print(int($b < $a))") == 1 ) ]]; then echo pallas_prefetch
-  else echo pallas; fi
+  local best=pallas t k v
+  t=$(ms pallas "$1")
+  if [[ $gate == ok ]]; then
+    for k in pallas_prefetch pallas_lean; do
+      v=$(ms "$k" "$1")
+      [[ -n $v && ( -z $t || $(python3 -c "print(int($v < $t))") == 1 ) ]] && { best=$k; t=$v; }
+    done
+  fi
+  echo "$best"
 }
 
 # GPUs on this machine (JSNN_GPUS for tests): with 5 or more, start chooses the whole 5-seed run (below)

@@ -20,7 +20,8 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 ROW = "| %s | sequential | default | n | %s | 1 | %s | 1 / 1 / 1 |\\n"  # kernel_probe.py's row
 FAKE_PYTHON = f"""#!/usr/bin/env bash
 echo "python3 $*" >> "$CALLS"
-table() {{ set -- $1; printf '{ROW * 2}' pallas "$1" True pallas_prefetch "$2" "$FAKE_FINITE"; }}
+table() {{ set -- $1; printf '{ROW * 2}' pallas "$1" True pallas_prefetch "$2" "$FAKE_FINITE"
+  [[ -n ${{3:-}} ]] && printf '{ROW}' pallas_lean "$3" True; }}
 case "$*" in
   *pytest*) echo "$FAKE_GATE" ;;
   *kernel_probe*"--seeds 1"*) table "$FAKE_MS1" ;;
@@ -216,3 +217,10 @@ def test_five_or_more_gpus_train_the_whole_5_seed_run_sharded(lease):
     r, lines, choice = lease("start", JSNN_GPUS="8", JSNN_ONE_SEED_MS="0", FAKE_GATE="1 failed, 8 passed in 4s")
     assert choice == "full pallas" and "neuron_kernel=pallas " in _train_call(lines) + " "
     assert lease("start", JSNN_GPUS="4")[2] == "seed pallas_prefetch"  # 4 GPUs: 2 seeds on some, as one GPU does
+
+
+def test_pallas_lean_is_kept_where_the_5_seed_probe_has_it_fastest(lease):
+    assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 2.01 1.90")[2] == "measure pallas_lean"
+    assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 1.65 1.85")[2] == "measure pallas_prefetch"
+    failed = "1 failed, 8 passed in 4s"  # the gate covers both prefetching kernels
+    assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 2.01 1.90", FAKE_GATE=failed)[2] == "measure pallas"
