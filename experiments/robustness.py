@@ -92,7 +92,8 @@ def parse_args(argv=None):
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--overview", action="store_true",
                    help="only redraw overview.png (every grid's relative-return curves, one panel each) from the "
-                        "summaries already in --out, and exit")
+                        "summaries already in --out, and exit (custom grids: give their --custom or "
+                        "--experiments-file again)")
     p.add_argument("--time-twice", action="store_true",
                    help="run each compiled grid twice and report the second run's time (a warm one), for benchmarks; "
                         "compilation is timed apart either way (compile_seconds)")
