@@ -12,11 +12,11 @@
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
-# none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision
-# check (FS-DDPG Hopper to 100k steps in float32, then at the default), then XLA's deterministic ops on a
-# HalfCheetah grid and pallas_lean's one-seed update, then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds
-# (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in session
-# 44, BENCHMARKS.md.)
+# none, the gated kernel), then each `continue` the next step of the measure path (below): XLA's deterministic ops
+# on a HalfCheetah grid (issue 6) and the prefetching kernels' one-seed updates, issue 7's precision check
+# (FS-DDPG Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah
+# FS-DDPG on 5 seeds (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done
+# on an H100 in session 44, BENCHMARKS.md.)
 # On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
 # protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
 # trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
@@ -52,6 +52,12 @@ faster() {
   echo "$best"
 }
 
+# ok if the kernel gate's pytest summary (start keeps it in $state) passed with no failure or error, else bad
+gate_status() {
+  local summary
+  summary=$(tail -1 "$state/jsnn-gate.txt" 2>/dev/null)
+  if [[ $summary =~ [0-9]+\ passed && ! $summary =~ [0-9]+\ (failed|error) ]]; then echo ok; else echo bad; fi
+}
 # GPUs on this machine (JSNN_GPUS for tests): with 5 or more, start chooses the whole 5-seed run (below)
 gpus=${JSNN_GPUS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}
 if [[ $mode == start ]]; then
@@ -68,9 +74,7 @@ if [[ $mode == start ]]; then
   rc=$?
   # 1, 2: device_job stopped before the command (the wheels did not install; a bad limit): nothing to train with
   (( rc == 1 || rc == 2 )) && { echo "device_job.sh failed (exit $rc): see log.txt" | tee -a "$out/log.txt"; exit 1; }
-  gate=bad
-  summary=$(tail -1 "$state/jsnn-gate.txt" 2>/dev/null)
-  [[ $summary =~ [0-9]+\ passed && ! $summary =~ [0-9]+\ (failed|error) ]] && gate=ok
+  gate=$(gate_status)
   k1=pallas ms1=""
   p1=$state/jsnn-probe1.txt
   if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
@@ -96,17 +100,34 @@ fi
 read -r what kernel <"$choice"
 if [[ $what == measure ]]; then
   # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine):
-  # (1, 2) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as float32: FS-DDPG
-  # on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it compares with session
-  # 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from its checkpoint.
-  # (3) whether XLA's deterministic GPU ops (robustness.py --deterministic) make a HalfCheetah grid repeat itself
+  # (1) whether XLA's deterministic GPU ops (robustness.py --deterministic) make a HalfCheetah grid repeat itself
   # (session 44: two identical runs on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not
-  # at all), twice with them and twice without, the compilation cache off, and the scatter-adds in the GPU's
-  # programs of the robots' steps (diagnose/scatter_adds.py); then the one-seed update of pallas_lean.
-  # (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, as
-  # far as the lease goes (below the measure path). What comes back is finalized here (train.py --finalize).
-  # (The 14 robustness grids, session 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
+  # at all; issue 6's last open point), twice with them and twice without, the compilation cache off; the
+  # scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py); the one-seed update of the
+  # prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as
+  # well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
+  # compares with session 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from
+  # its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU
+  # default layout, as far as the lease goes (below the measure path); what comes back is finalized here
+  # (train.py --finalize). (The 14 robustness grids, session 44's first `continue`, all ran on an H100:
+  # docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
+  if [[ ! -f $state/jsnn-determinism-done ]]; then
+    (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
+    mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
+    hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
+      models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
+    one="pallas_prefetch pallas_lean"
+    [[ $(gate_status) == ok ]] || one=pallas  # the gate failed: no prefetching kernel anywhere
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $hc --deterministic --out runs/determinism/on\$i; \
+      $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+      python3 experiments/diagnose/scatter_adds.py --batch 1260 --robots hopper halfcheetah; \
+      python3 experiments/diagnose/kernel_probe.py --kernels $one --scan 5 --repeats 2 --seeds 1"
+    rc=$?
+    (( rc == 0 )) && touch "$state/jsnn-determinism-done"
+    exit $rc
+  fi
   for precision in float32 default; do
     run=runs/precision/$precision
     [[ -f $run/final_eval.json ]] && continue
@@ -121,20 +142,6 @@ if [[ $what == measure ]]; then
       --set "matmul_precision=$precision" --out "$run" --no-progress --max-minutes "$(((job - 60) / 60))" $resume
     exit $?
   done
-  if [[ ! -f $state/jsnn-determinism-done ]]; then
-    (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
-    mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
-    hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
-      models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $hc --deterministic --out runs/determinism/on\$i; \
-      $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
-      python3 experiments/diagnose/scatter_adds.py --batch 1260; \
-      python3 experiments/diagnose/kernel_probe.py --kernels $kernel pallas_lean --scan 5 --repeats 2 --seeds 1"
-    rc=$?
-    (( rc == 0 )) && touch "$state/jsnn-determinism-done"
-    exit $rc
-  fi
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause
 # after the SIGTERM (last chunk, evaluation, checkpoint), the 15-s kill and the packing (session 37: a 215-s job took

@@ -127,7 +127,17 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert choice == "measure pallas"
     assert not any(x.startswith("TRAIN") for x in lines)
     assert any("--seeds 5" in x and "pallas_lean" in x for x in lines)  # issue 7's three kernels for 5 seeds
-    # continue 1 and 2: the precision check, float32 then the default, 5 seeds to 100k in the shipped layout
+    # continue 1: the determinism check (issue 6) and the prefetching kernels' one-seed updates; nothing trains
+    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
+    assert r.returncode == 0, r.stderr
+    measure = [x for x in lines if x.startswith("MEASURE")]
+    assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
+    assert measure[0].count("--deterministic") == 1 and "for i in 1 2" in measure[0]
+    assert "--neuron-kernel pallas " in measure[0] and "scatter_adds" in measure[0]
+    assert "--kernels pallas_prefetch pallas_lean" in measure[0] and "--seeds 1" in measure[0]  # the gate passed
+    mags = measure[0].split("--magnitudes ")[1].split()[0]
+    assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
+    # continue 2 and 3: the precision check, float32 then the default, 5 seeds to 100k in the shipped layout
     for precision in ("float32", "default"):
         r, lines, _ = lease("continue")
         assert r.returncode == 0, r.stderr
@@ -136,15 +146,6 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
                     "early_steps=10000", "neuron_kernel=pallas ", f"--out runs/precision/{precision} "):
             assert arg in train + " ", (arg, train)
         assert "--resume" not in train and 430 <= int(train.split("JOB=")[1].split()[0]) <= 480
-    # continue 3: the determinism check and pallas_lean's one-seed update; nothing trains
-    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
-    assert r.returncode == 0, r.stderr
-    measure = [x for x in lines if x.startswith("MEASURE")]
-    assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
-    assert measure[0].count("--deterministic") == 1 and "for i in 1 2" in measure[0]
-    assert "--kernels pallas pallas_lean" in measure[0] and "--seeds 1" in measure[0] and "scatter_adds" in measure[0]
-    mags = measure[0].split("--magnitudes ")[1].split()[0]
-    assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
     # every later continue: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, for the rest of the lease
     for _ in range(2):
         r, lines, _ = lease("continue")
@@ -153,9 +154,14 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
         assert "neuron_kernel=pallas" in train and "envs_per_seed" not in train and "matmul_precision" not in train
 
 
-def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_kernel(lease):
+def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
     assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
+    for rc in (124, 0):  # the determinism step stopped part way is run again, then never
+        r, lines, _ = lease("continue", FAKE_MEASURE_RC=str(rc))
+        measure = [x for x in lines if x.startswith("MEASURE")]
+        assert r.returncode == rc and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
+        assert "pallas_prefetch" not in measure[0] and "pallas_lean" not in measure[0]
     r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="250")  # too little left in the call for a training step
     assert r.returncode == 3 and not lines
     r, lines, _ = lease("continue", FAKE_TRAIN_RC="124")  # stopped by the job's limit, its checkpoint kept
@@ -166,11 +172,6 @@ def test_a_stopped_precision_run_resumes_then_the_next_step_runs_with_the_gated_
     r, lines, _ = lease("continue")
     train = _train_call(lines)
     assert "matmul_precision=default" in train and "--resume" not in train and "pallas_prefetch" not in train
-    for rc in (124, 0):  # the determinism step stopped part way is run again, then never
-        r, lines, _ = lease("continue", FAKE_MEASURE_RC=str(rc))
-        measure = [x for x in lines if x.startswith("MEASURE")]
-        assert r.returncode == rc and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
-        assert "pallas_prefetch" not in measure[0]
     r, lines, _ = lease("continue")
     assert "reproduce.sh halfcheetah " in _train_call(lines) and "pallas_prefetch" not in _train_call(lines)
     assert lease("start", FAKE_MS1="1.15 1.00")[0].returncode == 0  # a new start forgets the determinism step
