@@ -914,11 +914,13 @@ def read_summary(path) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------------------------------------- figures
-def _xlabel(exp: Experiment) -> str:
+def _xlabel(exp: Experiment, short: bool = False) -> str:
+    """The x axis of an experiment's curves (`short`: for an overview panel)."""
+    p = max(exp.p) if exp.p else ""
     if exp.kind == "awgn":
-        return "c (noise variance = c * M_i)"
+        return "AWGN c" if short else "c (noise variance = c * M_i)"
     if exp.kind == "impulse":
-        return f"c (impulse amplitude c * M_i), p = {max(exp.p) if exp.p else ''}"
+        return f"impulse c (p = {p})" if short else f"c (impulse amplitude c * M_i), p = {p}"
     return f"{exp.kind} factor c"
 
 
@@ -933,8 +935,7 @@ def overview_figure(experiments: Sequence[Experiment], out_dir) -> Optional[path
     for exp in experiments:
         path = out_dir / f"{exp.id}_summary.csv"
         if path.is_file():
-            short = {"awgn": "AWGN c", "impulse": f"impulse c (p = {max(exp.p) if exp.p else ''})"}
-            panels.append((exp.id, short.get(exp.kind, f"{exp.kind} factor c"), curve_points(exp, read_summary(path))))
+            panels.append((exp.id, _xlabel(exp, short=True), curve_points(exp, read_summary(path))))
     if len(panels) < 2:
         return None
     fig = plotting.robustness_overview_figure(panels)
