@@ -65,7 +65,7 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-determinism-done"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -112,7 +112,8 @@ if [[ $what == measure ]]; then
   # (train.py --finalize). (The 14 robustness grids, session 44's first `continue`, all ran on an H100:
   # docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
-  if [[ ! -f $state/jsnn-determinism-done ]]; then
+  # done once its four grids are written (runs/determinism/done): the probes after them are extras
+  if [[ ! -f runs/determinism/done ]]; then
     (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
     mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
     hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
@@ -121,12 +122,11 @@ if [[ $what == measure ]]; then
     [[ $(gate_status) == ok ]] || one=pallas  # the gate failed: no prefetching kernel anywhere
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
       "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $hc --deterministic --out runs/determinism/on\$i; \
-      $hc --out runs/determinism/off\$i; done; md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+      $hc --out runs/determinism/off\$i; done && touch runs/determinism/done; \
+      md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
       python3 experiments/diagnose/scatter_adds.py --batch 1260 --robots hopper halfcheetah; \
       python3 experiments/diagnose/kernel_probe.py --kernels $one --scan 5 --repeats 2 --seeds 1"
-    rc=$?
-    (( rc == 0 )) && touch "$state/jsnn-determinism-done"
-    exit $rc
+    exit $?
   fi
   for precision in float32 default; do
     run=runs/precision/$precision

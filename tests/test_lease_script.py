@@ -44,6 +44,9 @@ if [[ " $* " == *" experiments/train.py "* ]]; then  # the precision check: stop
 fi
 if [[ "$*" == *robustness.py* || "$*" == *bench_train.py* ]]; then
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
+  # the determinism step's grids written (its marker), unless stopped before them
+  [[ "$*" == *runs/determinism/done* && ${FAKE_MEASURE_RC:-0} == 0 ]] && mkdir -p runs/determinism \
+    && touch runs/determinism/done
   exit "${FAKE_MEASURE_RC:-0}"
 fi
 PATH=$FAKE_BIN:$PATH "$@"
@@ -174,9 +177,10 @@ def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     assert "matmul_precision=default" in train and "--resume" not in train and "pallas_prefetch" not in train
     r, lines, _ = lease("continue")
     assert "reproduce.sh halfcheetah " in _train_call(lines) and "pallas_prefetch" not in _train_call(lines)
-    assert lease("start", FAKE_MS1="1.15 1.00")[0].returncode == 0  # a new start forgets the determinism step
+    # a new start on the same machine (its runs/ kept) does not repeat the steps done
+    assert lease("start", FAKE_MS1="1.15 1.00")[0].returncode == 0
     r, lines, _ = lease("continue")
-    assert not any(x.startswith("TRAIN") for x in lines) and any(x.startswith("MEASURE") for x in lines)
+    assert "reproduce.sh halfcheetah " in _train_call(lines) and not any(x.startswith("MEASURE") for x in lines)
 
 
 def test_no_one_seed_probe_when_the_lease_is_too_short_for_a_seed(lease):
