@@ -63,7 +63,8 @@ fi
 # (session 44: the Pallas Triton backend's deprecation warning and its source line, 2 lines per kernel compiled,
 # were 2/3 of a robustness call's output; mujoco's optional warp backend is not installed there)
 drop=${JSNN_LOG_DROP-"compiler attribute 'settotalmass' is deprecated|cuda_timer\.cc:[0-9]+\] Delay kernel timed out\
-|The Pallas Triton backend is deprecated|return rule\(ctx, \*in_nodes, compiler_params|^Failed to import (mujoco_)?warp"}
+|The Pallas Triton backend is deprecated|return rule\(ctx, \*in_nodes, compiler_params\
+|^Failed to import (mujoco_)?warp"}
 timeout -k 15 "$job_seconds" "$@" 2>&1 \
   | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}

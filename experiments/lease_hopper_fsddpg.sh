@@ -65,7 +65,7 @@ if [[ $mode == start ]]; then
   threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
-  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt"
+  rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-determinism-tries"
   # the gate's whole output comes back in $OUT/gate.txt (a failure's traceback included); its summary line decides
   gate_log=$(printf %q "$out/gate.txt") gate_line=$(printf %q "$state/jsnn-gate.txt")
   JSNN_TOOL_LIMIT=300 JSNN_JOB_SECONDS=250 bash experiments/device_job.sh bash -c "python3 -m pytest -o addopts='' \
@@ -108,29 +108,36 @@ if [[ $what == measure ]]; then
   # well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
   # compares with session 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from
   # its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU
-  # default layout, as far as the lease goes (below the measure path); what comes back is finalized here
-  # (train.py --finalize). (The 14 robustness grids, session 44's first `continue`, all ran on an H100:
-  # docs/gpu-runs/session44-h100/.)
+  # default layout, as far as the lease goes (below the measure path); what comes back is finalized in the
+  # session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session
+  # 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
-  # done once its four grids are written (runs/determinism/done): the probes after them are extras
-  if [[ ! -f runs/determinism/done ]]; then
+  # done once its four grids are written (runs/determinism/done; the probes after them are extras); a call stopped
+  # part way leaves the grids it wrote on the warm machine and the next runs only the others; after two tries, on
+  # to the next step either way
+  tries=$(cat "$state/jsnn-determinism-tries" 2>/dev/null || echo 0)
+  if [[ ! -f runs/determinism/done ]] && (( tries < 2 )); then
+    echo $((tries + 1)) >"$state/jsnn-determinism-tries"
     (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
     mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
     hc="python3 experiments/robustness.py --experiment hc-awgn-back-angle --models models/halfcheetah-ddpg \
       models/halfcheetah-fsddpg --magnitudes $mags --neuron-kernel $kernel --no-figures"
     one="pallas_prefetch pallas_lean"
     [[ $(gate_status) == ok ]] || one=pallas  # the gate failed: no prefetching kernel anywhere
+    csv=hc-awgn-back-angle.csv
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
-      "export JAX_ENABLE_COMPILATION_CACHE=false; for i in 1 2; do $hc --deterministic --out runs/determinism/on\$i; \
-      $hc --out runs/determinism/off\$i; done && touch runs/determinism/done; \
-      md5sum runs/determinism/*/hc-awgn-back-angle.csv; \
+      "export JAX_ENABLE_COMPILATION_CACHE=false; for d in on1 off1 on2 off2; do \
+      [[ -f runs/determinism/\$d/$csv ]] && continue; flag=; [[ \$d == on* ]] && flag=--deterministic; \
+      $hc \$flag --out runs/determinism/\$d; done; \
+      ls runs/determinism/{on,off}{1,2}/$csv >/dev/null && touch runs/determinism/done; \
+      md5sum runs/determinism/*/$csv; \
       python3 experiments/diagnose/scatter_adds.py --batch 1260 --robots hopper halfcheetah; \
       python3 experiments/diagnose/kernel_probe.py --kernels $one --scan 5 --repeats 2 --seeds 1"
     exit $?
   fi
   for precision in float32 default; do
     run=runs/precision/$precision
-    [[ -f $run/final_eval.json ]] && continue
+    [[ -f $run/final_eval.json || -f $run.failed ]] && continue  # finished, or failed for good (not a time-out)
     resume=""
     [[ -f $run/checkpoints/LATEST ]] && resume=--resume
     (( job > limit - SECONDS - 120 )) && job=$((limit - SECONDS - 120))  # the pause after SIGTERM: below
@@ -139,8 +146,11 @@ if [[ $what == measure ]]; then
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh python3 \
       experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
       --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \
-      --set "matmul_precision=$precision" --out "$run" --no-progress --max-minutes "$(((job - 60) / 60))" $resume
-    exit $?
+      --set "matmul_precision=$precision" --out "$run" --no-progress \
+      --max-minutes "$(python3 -c "print(round(($job - 60) / 60, 2))")" $resume
+    rc=$?
+    (( rc == 0 || rc == 124 || rc == 137 )) || { mkdir -p runs/precision && touch "$run.failed"; }
+    exit $rc
   done
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause

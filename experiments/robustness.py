@@ -279,8 +279,15 @@ def main(argv=None, agents=None):
     return results
 
 
+def _wants_determinism(argv) -> bool:
+    """Whether the command line asks for --deterministic (an abbreviation too, as argparse takes one)."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--deterministic", action="store_true")
+    return pre.parse_known_args(argv)[0].deterministic
+
+
 if __name__ == "__main__":
-    if "--deterministic" in sys.argv[1:]:  # before anything imports JAX
+    if _wants_determinism(sys.argv[1:]):  # before anything imports JAX
         os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""))
     from envs import CpuBatchLimitError
     from jsnn.models import ModelLoadError

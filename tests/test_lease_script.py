@@ -42,12 +42,20 @@ if [[ " $* " == *" experiments/train.py "* ]]; then  # the precision check: stop
   [[ ${FAKE_TRAIN_RC:-0} == 0 ]] && echo "{}" > "$out/final_eval.json"
   exit "${FAKE_TRAIN_RC:-0}"
 fi
-if [[ "$*" == *robustness.py* || "$*" == *bench_train.py* ]]; then
+if [[ "$*" == *robustness.py* ]]; then  # the determinism step: its real command, the programs in it stubbed
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
-  # the determinism step's grids written (its marker), unless stopped before them
-  [[ "$*" == *runs/determinism/done* && ${FAKE_MEASURE_RC:-0} == 0 ]] && mkdir -p runs/determinism \
-    && touch runs/determinism/done
-  exit "${FAKE_MEASURE_RC:-0}"
+  python3() {  # a grid writes its CSV (or fails, or meets the job's limit: FAKE_GRID_FAIL / FAKE_GRID_STOP)
+    local out="" exp=""
+    while (( $# )); do case $1 in --out) out=$2; shift ;; --experiment) exp=$2; shift ;; esac; shift; done
+    [[ -n $out && -n $exp ]] || return 0
+    [[ -n ${FAKE_GRID_STOP:-} && $out == *"$FAKE_GRID_STOP" ]] && exit 124
+    [[ -n ${FAKE_GRID_FAIL:-} && $out == *"$FAKE_GRID_FAIL" ]] && return 1
+    mkdir -p "$out" && touch "$out/$exp.csv" && echo "GRID $out" >> "$CALLS"
+  }
+  md5sum() { :; }
+  export -f python3 md5sum
+  [[ $1 == bash && $2 == -c ]] && exec bash -c "$3"
+  exit 2
 fi
 PATH=$FAKE_BIN:$PATH "$@"
 """
@@ -135,8 +143,10 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
     assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
-    assert measure[0].count("--deterministic") == 1 and "for i in 1 2" in measure[0]
-    assert "--neuron-kernel pallas " in measure[0] and "scatter_adds" in measure[0]
+    assert measure[0].count("--deterministic") == 1 and "--neuron-kernel pallas " in measure[0]
+    grids = [x.split()[1] for x in lines if x.startswith("GRID")]  # twice with deterministic ops, twice without
+    assert grids == [f"runs/determinism/{d}" for d in ("on1", "off1", "on2", "off2")]
+    assert "scatter_adds" in measure[0]
     assert "--kernels pallas_prefetch pallas_lean" in measure[0] and "--seeds 1" in measure[0]  # the gate passed
     mags = measure[0].split("--magnitudes ")[1].split()[0]
     assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
@@ -160,11 +170,15 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
 def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
     assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
-    for rc in (124, 0):  # the determinism step stopped part way is run again, then never
-        r, lines, _ = lease("continue", FAKE_MEASURE_RC=str(rc))
-        measure = [x for x in lines if x.startswith("MEASURE")]
-        assert r.returncode == rc and len(measure) == 1 and "--neuron-kernel pallas " in measure[0]
-        assert "pallas_prefetch" not in measure[0] and "pallas_lean" not in measure[0]
+    # the determinism step stopped part way by the job's limit: the next call runs only the grids not written
+    r, lines, _ = lease("continue", FAKE_GRID_STOP="on2")
+    assert r.returncode == 124 and [x for x in lines if x.startswith("GRID")] == [
+        "GRID runs/determinism/on1", "GRID runs/determinism/off1"]
+    r, lines, _ = lease("continue")
+    measure = [x for x in lines if x.startswith("MEASURE")]
+    assert r.returncode == 0 and "--neuron-kernel pallas " in measure[0]
+    assert "pallas_prefetch" not in measure[0] and "pallas_lean" not in measure[0]
+    assert [x for x in lines if x.startswith("GRID")] == ["GRID runs/determinism/on2", "GRID runs/determinism/off2"]
     r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="250")  # too little left in the call for a training step
     assert r.returncode == 3 and not lines
     r, lines, _ = lease("continue", FAKE_TRAIN_RC="124")  # stopped by the job's limit, its checkpoint kept
@@ -229,3 +243,21 @@ def test_pallas_lean_is_kept_where_the_5_seed_probe_has_it_fastest(lease):
     assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 1.65 1.85")[2] == "measure pallas_prefetch"
     failed = "1 failed, 8 passed in 4s"  # the gate covers both prefetching kernels
     assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 2.01 1.90", FAKE_GATE=failed)[2] == "measure pallas"
+
+
+def test_a_failing_determinism_grid_is_tried_twice_then_the_precision_check_runs(lease):
+    assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
+    for _ in range(2):  # one grid fails: the step is not done (no marker), tried again
+        r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1")
+        assert any(x.startswith("MEASURE") for x in lines) and not any(x.startswith("TRAIN") for x in lines)
+    r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1")
+    assert "matmul_precision=float32" in _train_call(lines) and not any(x.startswith("MEASURE") for x in lines)
+
+
+def test_a_precision_run_that_fails_for_good_is_not_retried(lease):
+    assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
+    assert lease("continue")[0].returncode == 0  # the determinism step
+    r, lines, _ = lease("continue", FAKE_TRAIN_RC="1")  # e.g. a run stopped by a NaN: not a time-out
+    assert r.returncode == 1 and "matmul_precision=float32" in _train_call(lines)
+    r, lines, _ = lease("continue")
+    assert "matmul_precision=default" in _train_call(lines)

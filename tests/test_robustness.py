@@ -124,6 +124,30 @@ def test_overview_figure_from_the_summaries(cli, run1, tmp_path):
         rb.read_summary(tmp_path / "bad_summary.csv")
 
 
+def test_deterministic_reaches_xla_flags_before_jax_starts():
+    """From the command line (an abbreviation too, as argparse takes one) the flag is in XLA_FLAGS before JAX
+    starts; loading the script imports no JAX."""
+    import os
+    import subprocess
+    import sys
+
+    code = "\n".join([
+        "import os, runpy, sys",
+        "g = runpy.run_path('experiments/robustness.py')",
+        "assert 'jax' not in sys.modules, 'loading the script imported JAX'",
+        "assert g['_wants_determinism'](['--determ']) and not g['_wants_determinism'](['--list'])",
+        "sys.argv = ['robustness.py', '--determ', '--list']",
+        "try:",
+        "    runpy.run_path('experiments/robustness.py', run_name='__main__')",
+        "except SystemExit as e:",
+        "    assert not e.code, e.code",
+        "print(os.environ['XLA_FLAGS'])"])
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "--xla_gpu_deterministic_ops=true"
+
+
 def test_deterministic_flag_is_added_once_and_only_before_jax_starts(cli, agents, tmp_path, monkeypatch):
     flag = cli.DETERMINISTIC_FLAG
     assert cli.deterministic_xla_flags("") == flag

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import argparse
 import collections
-import os
+import pathlib
 import re
 import sys
 
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.dirname(__file__))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))  # the repository: envs
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))  # hlo_traffic
 import envs  # noqa: E402
 from hlo_traffic import computations  # noqa: E402
 
