@@ -199,10 +199,11 @@ def test_scatter_adds_counts_only_scatters_that_add():
     def compiled(f):
         return jax.jit(f).lower(jnp.arange(5.0), jnp.ones(3)).compile().as_text()
 
-    assert scatter_adds.scatter_counts(compiled(lambda x, v: x.at[idx].add(v))) == (1, 1)
-    total, adds = scatter_adds.scatter_counts(compiled(lambda x, v: x.at[idx].set(v)))
-    assert adds == 0 and total <= 1  # a store may be rewritten, never into an addition
-    assert scatter_adds.scatter_counts(compiled(lambda x, v: x * 2.0 + v.sum())) == (0, 0)
+    total, adds = scatter_adds.adding_scatters(compiled(lambda x, v: x.at[idx].add(v)))
+    assert (total, len(adds)) == (1, 1)
+    total, adds = scatter_adds.adding_scatters(compiled(lambda x, v: x.at[idx].set(v)))
+    assert adds == [] and total <= 1  # a store may be rewritten, never into an addition
+    assert scatter_adds.adding_scatters(compiled(lambda x, v: x * 2.0 + v.sum())) == (0, [])
 
 
 @pytest.mark.slow  # ~30-60 s on a 2-core CPU: two robots' step programs compiled for one diagnosis

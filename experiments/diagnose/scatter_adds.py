@@ -48,12 +48,6 @@ def adding_scatters(hlo_text: str) -> tuple[int, list[str]]:
     return len(scatters), adds
 
 
-def scatter_counts(hlo_text: str) -> tuple[int, int]:
-    """(scatters, scatters whose reduction computation adds) in an optimised HLO module's text."""
-    total, adds = adding_scatters(hlo_text)
-    return total, len(adds)
-
-
 def _stage(op_name: str) -> str:
     """The MJX stage an op_name comes from, e.g. ".../step/forward/fwd_position/vmap()/scatter-add" -> fwd_position."""
     parts = [x for x in op_name.split("/") if x.startswith(("fwd_", "euler", "implicit", "rungekutta"))]

@@ -16,35 +16,30 @@ Counts, not times: they do not depend on the machine (beyond float rounding).
 from __future__ import annotations
 
 import argparse
-import os
+import pathlib
 import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", ".."))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))  # the repository: envs, jsnn
 import envs  # noqa: E402
 from jsnn.models import ModelLoadError, load_models  # noqa: E402
 
 
 def contact_counts(env, act, key, batch: int, steps: int) -> tuple[float, float, float]:
     """(mean active contacts per environment-step, fraction of environment-steps with one, fraction of batch
-    steps with one in some environment) over `steps` control steps of `batch` environments, a finished episode
-    restarted; `act(key, obs [B, d]) -> actions [B, n]` in [-1, 1]."""
+    steps with one in some environment) over `steps` control steps of `envs.BatchedEnv(env, batch)` (a finished
+    episode restarts); `act(key, obs [B, d]) -> actions [B, n]` in [-1, 1]."""
     k_reset, k_act = jax.random.split(key)
-    states = jax.vmap(env.reset)(jax.random.split(k_reset, batch))
+    benv = envs.BatchedEnv(env, batch)  # a fallen Hopper restarts (auto-reset), as in training
 
     def step(s, t):
-        a = act(jax.random.fold_in(k_act, t), s.obs)
-        nxt = jax.vmap(env.step)(s, a)
-        # a fallen Hopper restarts, as in the grids' batch (where its lane keeps stepping) and in training
-        fresh = jax.vmap(env.reset)(jax.random.split(jax.random.fold_in(k_reset, t), batch))
-        nxt = jax.tree.map(lambda x, y: jnp.where(nxt.done.reshape((-1,) + (1,) * (x.ndim - 1)) > 0, y, x),
-                           nxt, fresh)
+        nxt = benv.step(s, act(jax.random.fold_in(k_act, t), s.obs))
         return nxt, jnp.sum(nxt.pipeline_state._impl.contact.dist < 0, axis=-1)  # the step's last substep
 
-    _, ncon = jax.jit(lambda s: jax.lax.scan(step, s, jnp.arange(steps)))(states)
+    _, ncon = jax.jit(lambda s: jax.lax.scan(step, s, jnp.arange(steps)))(benv.reset(k_reset))
     ncon = np.asarray(ncon, float)  # [steps, batch]
     return float(ncon.mean()), float((ncon > 0).mean()), float((ncon > 0).any(axis=1).mean())
 
