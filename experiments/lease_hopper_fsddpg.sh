@@ -52,6 +52,9 @@ faster() {
   echo "$best"
 }
 
+# the minutes of training a job of $1 seconds holds: train.py pauses itself ~60 s before device_job's timeout (last
+# chunk, evaluation, checkpoint)
+minutes_for() { python3 -c "print(round(($1 - 60) / 60, 2))"; }
 # ok if the kernel gate's pytest summary (start keeps it in $state) passed with no failure or error, else bad
 gate_status() {
   local summary
@@ -78,7 +81,7 @@ if [[ $mode == start ]]; then
   k1=pallas ms1=""
   p1=$state/jsnn-probe1.txt
   if [[ -f $p1 ]]; then k1=$(faster "$p1"); ms1=$(ms "$k1" "$p1"); fi
-  [[ -f $p1 || $gate != ok ]] || k1=pallas_prefetch
+  [[ -f $p1 || $gate != ok ]] || k1=pallas_prefetch  # no one-seed probe: the kernel that passed the gate
   if (( gpus >= 5 )); then  # one seed per GPU: the 5-seed run trains at the one-seed speed (jsnn/sharding.py)
     echo "full $k1" >"$choice"
   elif [[ -n $ms1 && $(python3 -c "print(int($ms1 <= $threshold))") == 1 ]]; then
@@ -147,7 +150,7 @@ if [[ $what == measure ]]; then
       experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
       --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \
       --set "matmul_precision=$precision" --out "$run" --no-progress \
-      --max-minutes "$(python3 -c "print(round(($job - 60) / 60, 2))")" $resume
+      --max-minutes "$(minutes_for "$job")" $resume
     rc=$?
     (( rc == 0 || rc == 124 || rc == 137 )) || { mkdir -p runs/precision && touch "$run.failed"; }
     exit $rc
@@ -163,15 +166,15 @@ job=${JSNN_JOB_SECONDS:-480}
 need=150
 [[ $mode == start ]] && need=240
 (( job < need )) && { echo "only $left s left in this call: no training started" | tee -a "$out/log.txt"; exit 3; }
-# reproduce.sh's minutes: train.py pauses itself ~60 s before device_job's timeout (last chunk, evaluation, checkpoint)
-minutes=$(python3 -c "print(round(($job - 60) / 60, 2))")
+minutes=$(minutes_for "$job")  # reproduce.sh's budget
 common=(--set envs_per_seed=40 --set early_steps=10000 --set "neuron_kernel=$kernel")
-if [[ $what == seed ]]; then
-  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_SEED_RUNS=5 JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
-    bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
-elif [[ $what == full ]]; then  # 5 seeds in one run, its seed axis sharded one seed per GPU; resumed each call
-  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
-    bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
+if [[ $what == seed || $what == full ]]; then
+  # seed: the next unfinished seed as a one-seed run for good; full: the 5 seeds in one run, its seed axis sharded
+  # one seed per GPU; either resumed by the next call
+  seed_runs=""
+  [[ $what == seed ]] && seed_runs=5
+  JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_SEED_RUNS=$seed_runs JSNN_ALGOS=fsddpg \
+    bash experiments/device_job.sh bash experiments/reproduce.sh hopper "$minutes" -- "${common[@]}"
 else  # the measure path's last step: HalfCheetah FS-DDPG, 5 seeds, 8 environments per seed (the GPU default)
   JSNN_TOOL_LIMIT=$left JSNN_JOB_SECONDS=$job JSNN_ALGOS=fsddpg bash experiments/device_job.sh \
     bash experiments/reproduce.sh halfcheetah "$minutes" -- --set "neuron_kernel=$kernel"
