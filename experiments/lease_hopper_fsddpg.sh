@@ -6,6 +6,9 @@
 #   JSNN_WHEELS=.whl-core bash experiments/lease_hopper_fsddpg.sh start       carry [".whl-core", ".xla-cache"]
 #   JSNN_WHEELS=.whl-core JSNN_JOB_SECONDS=480 bash experiments/lease_hopper_fsddpg.sh continue
 #
+# (A machine taken back mid-call leaves a fresh one that ran no start: `JSNN_LEASE_CHOICE="measure pallas_prefetch"
+# ... continue` goes on with the earlier start's choice, its log's "choice:", and skips the gate it passed.)
+#
 # start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of
 # pallas and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update
 # takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
@@ -59,7 +62,8 @@ minutes_for() { python3 -c "print(round(($1 - 60) / 60, 2))"; }
 gate_status() {
   local summary
   summary=$(tail -1 "$state/jsnn-gate.txt" 2>/dev/null)
-  if [[ $summary =~ [0-9]+\ passed && ! $summary =~ [0-9]+\ (failed|error) ]]; then echo ok; else echo bad; fi
+  if [[ ( $summary =~ [0-9]+\ passed || $summary == "passed on an earlier machine"* ) && \
+    ! $summary =~ [0-9]+\ (failed|error) ]]; then echo ok; else echo bad; fi
 }
 # GPUs on this machine (JSNN_GPUS for tests): with 5 or more, start chooses the whole 5-seed run (below)
 gpus=${JSNN_GPUS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}
@@ -99,8 +103,18 @@ if [[ $mode == start ]]; then
 elif [[ $mode != continue ]]; then
   echo "usage: lease_hopper_fsddpg.sh start|continue" >&2; exit 2
 fi
-[[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start)" >&2; exit 2; }
+if [[ ! -f $choice && -n ${JSNN_LEASE_CHOICE:-} ]]; then
+  # a fresh machine after the lease's last one was taken back mid-call (session 45): go on with what that machine's
+  # start chose (its log line "choice: ..."), trusting its gate, instead of spending start's ~80 s again
+  echo "$JSNN_LEASE_CHOICE" >"$choice"
+  echo "passed on an earlier machine of this lease (JSNN_LEASE_CHOICE=$JSNN_LEASE_CHOICE)" >"$state/jsnn-gate.txt"
+fi
+[[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start, or name start's \
+choice in JSNN_LEASE_CHOICE)" >&2; exit 2; }
 read -r what kernel <"$choice"
+[[ $what =~ ^(measure|seed|full)$ && $kernel =~ ^pallas(_prefetch|_lean)?$ ]] || {
+  echo "bad choice '$what $kernel' (from $choice or JSNN_LEASE_CHOICE): want measure|seed|full and a pallas kernel" >&2
+  exit 2; }
 if [[ $what == measure ]]; then
   # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine):
   # (1) whether XLA's deterministic GPU ops (robustness.py --deterministic) make a HalfCheetah grid repeat itself

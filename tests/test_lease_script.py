@@ -215,6 +215,18 @@ def test_continue_needs_a_start_on_this_machine_and_time_left(lease):
     assert lease("stop")[0].returncode == 2
 
 
+def test_a_fresh_machine_goes_on_with_the_earlier_start_s_choice(lease, tmp_path):
+    r, lines, choice = lease("continue", JSNN_LEASE_CHOICE="measure pallas_prefetch")
+    assert r.returncode == 0, r.stderr
+    assert choice == "measure pallas_prefetch"
+    measure = [x for x in lines if x.startswith("MEASURE ")]
+    assert len(measure) == 1 and "--neuron-kernel pallas_prefetch" in measure[0]
+    assert "--kernels pallas_prefetch pallas_lean" in measure[0]  # the earlier gate is trusted
+    (tmp_path / "fresh").mkdir()  # another fresh machine, given a kernel the lease does not train with
+    r, _, _ = lease("continue", JSNN_LEASE_CHOICE="measure scan", JSNN_LEASE_STATE=str(tmp_path / "fresh"))
+    assert r.returncode == 2 and "bad choice" in r.stderr
+
+
 def test_no_5_seed_probe_when_even_that_does_not_fit(lease):
     r, lines, choice = lease("start", JSNN_ONE_SEED_MS="0", JSNN_PROBE5="0")
     assert r.returncode == 0, r.stderr
