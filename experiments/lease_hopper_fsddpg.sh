@@ -15,11 +15,10 @@
 # 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
-# none, the gated kernel), then each `continue` the next step of the measure path (below): XLA's deterministic ops
-# on a HalfCheetah grid (issue 6) and the prefetching kernels' one-seed updates, issue 7's precision check
+# none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check
 # (FS-DDPG Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah
 # FS-DDPG on 5 seeds (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done
-# on an H100 in session 44, BENCHMARKS.md.)
+# on an H100 in session 44, BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
 # On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
 # protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
 # trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
@@ -117,11 +116,10 @@ read -r what kernel <"$choice"
   exit 2; }
 if [[ $what == measure ]]; then
   # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine):
-  # (1) whether XLA's deterministic GPU ops (robustness.py --deterministic) make a HalfCheetah grid repeat itself
-  # (session 44: two identical runs on one H100 differed by up to 0.36 in FS-DDPG's relative return, Hopper's not
-  # at all; issue 6's last open point), twice with them and twice without, the compilation cache off; the
-  # scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py); the one-seed update of the
-  # prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as
+  # (1, only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
+  # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without
+  # (--no-deterministic), the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps
+  # (diagnose/scatter_adds.py); the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as
   # well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
   # compares with session 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from
   # its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU
@@ -133,7 +131,7 @@ if [[ $what == measure ]]; then
   # part way leaves the grids it wrote on the warm machine and the next runs only the others; after two tries, on
   # to the next step either way
   tries=$(cat "$state/jsnn-determinism-tries" 2>/dev/null || echo 0)
-  if [[ ! -f runs/determinism/done ]] && (( tries < 2 )); then
+  if [[ ${JSNN_DETERMINISM:-0} == 1 && ! -f runs/determinism/done ]] && (( tries < 2 )); then
     echo $((tries + 1)) >"$state/jsnn-determinism-tries"
     (( job > limit - SECONDS - 40 )) && job=$((limit - SECONDS - 40))
     mags=docs/gpu-runs/session42-h100/robustness/magnitudes_halfcheetah-cpu-solver8.json
@@ -144,7 +142,8 @@ if [[ $what == measure ]]; then
     csv=hc-awgn-back-angle.csv
     JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
       "export JAX_ENABLE_COMPILATION_CACHE=false; for d in on1 off1 on2 off2; do \
-      [[ -f runs/determinism/\$d/$csv ]] && continue; flag=; [[ \$d == on* ]] && flag=--deterministic; \
+      [[ -f runs/determinism/\$d/$csv ]] && continue; flag=--no-deterministic; [[ \$d == on* ]] && \
+      flag=--deterministic; \
       $hc \$flag --out runs/determinism/\$d; done; \
       ls runs/determinism/{on,off}{1,2}/$csv >/dev/null && touch runs/determinism/done; \
       md5sum runs/determinism/*/$csv; \

@@ -25,7 +25,9 @@ torso_inertia=true also scales the torso's inertia). The grids step MuJoCo's sol
 under perturbed physics (jsnn.robustness.EVAL_SOLVER_ITERATIONS).
 
 Common random numbers: both agents (every seed) see the same initial states and the same noise draws for the
-same (condition, episode); keys come from --seed and the episode index only. `--gymnasium` re-runs a few grid
+same (condition, episode); keys come from --seed and the episode index only. A grid repeats bit for bit from
+--seed, on a GPU too: the script turns on XLA's deterministic GPU ops before JAX starts (`--no-deterministic`: off,
+faster for branching robots, whose scatter-adds then make runs differ; RESULTS.md, session 45). `--gymnasium` re-runs a few grid
 points in Gymnasium's CPU MuJoCo with the same noise model, draws and initial states.
 """
 
@@ -85,10 +87,13 @@ def parse_args(argv=None):
     p.add_argument("--neuron-kernel", default=None, metavar="KERNEL",
                    help="how the loaded FS-DDPG models' spiking layers run (jsnn.neurons.KERNELS; default: the "
                         "fast one on this machine, jsnn.neurons.host_kernel)")
-    p.add_argument("--deterministic", action="store_true",
-                   help="XLA's deterministic GPU ops (%s), for grids that repeat bit for bit on a GPU, where "
-                        "HalfCheetah's do not otherwise (RESULTS.md, session 44); slower. XLA reads its flags when "
-                        "JAX starts, so give it on the command line (or set XLA_FLAGS)" % DETERMINISTIC_FLAG)
+    p.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None,
+                   help="XLA's deterministic GPU ops (%s; on by default): grids that repeat bit for bit on a GPU, "
+                        "where HalfCheetah's did not without them (two runs differed by up to 0.19 in relative "
+                        "return; with them identical, at 1.9x its running time: RESULTS.md, session 45). "
+                        "--no-deterministic: faster, not repeatable on a GPU. XLA reads its flags when JAX starts: "
+                        "the script sets them before; in a process whose JAX has started, set XLA_FLAGS first"
+                   % DETERMINISTIC_FLAG)
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--overview", action="store_true",
                    help="only redraw overview.png (every grid's relative-return curves, one panel each) from the "
@@ -177,9 +182,7 @@ def main(argv=None, agents=None):
     from jsnn.neurons import KERNELS
 
     args = parse_args(argv)
-    if args.deterministic and DETERMINISTIC_FLAG not in os.environ.get("XLA_FLAGS", "").split():
-        raise SystemExit(f"--deterministic: XLA_FLAGS lacks {DETERMINISTIC_FLAG}, and JAX has started: give "
-                         "--deterministic on the command line, or set XLA_FLAGS before JAX starts")
+    _check_determinism(args.deterministic)
     if args.neuron_kernel is not None and args.neuron_kernel not in KERNELS:
         raise SystemExit(f"--neuron-kernel {args.neuron_kernel!r} is unknown; known: {list(KERNELS)}")
     for name, default in (("solver_iterations", rb.EVAL_SOLVER_ITERATIONS), ("ls_iterations", rb.EVAL_LS_ITERATIONS)):
@@ -280,14 +283,32 @@ def main(argv=None, agents=None):
 
 
 def _wants_determinism(argv) -> bool:
-    """Whether the command line asks for --deterministic (an abbreviation too, as argparse takes one)."""
+    """Whether the command line leaves XLA's deterministic ops on (the default; --no-deterministic turns them
+    off; abbreviations too, as argparse takes them)."""
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--deterministic", action="store_true")
+    pre.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=True)
     return pre.parse_known_args(argv)[0].deterministic
 
 
+def _check_determinism(asked: bool | None) -> None:
+    """Where XLA_FLAGS lacks the deterministic ops and JAX has started (main() called in a process, a notebook),
+    they cannot take effect: an error if --deterministic was given; by default a warning on a GPU, where
+    HalfCheetah's grids then do not repeat bit for bit (a CPU's ops repeat either way)."""
+    if asked is False or DETERMINISTIC_FLAG in os.environ.get("XLA_FLAGS", "").split():
+        return
+    if asked:
+        raise SystemExit(f"--deterministic: XLA_FLAGS lacks {DETERMINISTIC_FLAG}, and JAX has started: give "
+                         "--deterministic on the command line, or set XLA_FLAGS before JAX starts")
+    import jax
+
+    if jax.default_backend() == "gpu":
+        warnings.warn(f"XLA_FLAGS lacks {DETERMINISTIC_FLAG} and JAX has started: HalfCheetah's grids will not "
+                      "repeat bit for bit on this GPU (set XLA_FLAGS before importing JAX, or run the script; "
+                      "--no-deterministic silences this)", stacklevel=3)
+
+
 if __name__ == "__main__":
-    if _wants_determinism(sys.argv[1:]):  # before anything imports JAX
+    if _wants_determinism(sys.argv[1:]):  # before anything imports JAX (off with --no-deterministic)
         os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""))
     from envs import CpuBatchLimitError
     from jsnn.models import ModelLoadError

@@ -138,12 +138,13 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert choice == "measure pallas"
     assert not any(x.startswith("TRAIN") for x in lines)
     assert any("--seeds 5" in x and "pallas_lean" in x for x in lines)  # issue 7's three kernels for 5 seeds
-    # continue 1: the determinism check (issue 6) and the prefetching kernels' one-seed updates; nothing trains
-    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300")
+    # continue 1, asked for: the determinism check (issue 6) and the prefetching kernels' one-seed updates
+    r, lines, _ = lease("continue", JSNN_JOB_SECONDS="300", JSNN_DETERMINISM="1")
     assert r.returncode == 0, r.stderr
     measure = [x for x in lines if x.startswith("MEASURE")]
     assert len(measure) == 1 and "JOB=300 " in measure[0] and not any(x.startswith("TRAIN") for x in lines)
     assert measure[0].count("--deterministic") == 1 and "--neuron-kernel pallas " in measure[0]
+    assert measure[0].count("--no-deterministic") == 1
     grids = [x.split()[1] for x in lines if x.startswith("GRID")]  # twice with deterministic ops, twice without
     assert grids == [f"runs/determinism/{d}" for d in ("on1", "off1", "on2", "off2")]
     assert "scatter_adds" in measure[0]
@@ -171,10 +172,10 @@ def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_GATE="1 failed, 8 passed in 40.1s")
     assert r.returncode == 0 and choice == "measure pallas"  # the gate failed: no prefetch anywhere below
     # the determinism step stopped part way by the job's limit: the next call runs only the grids not written
-    r, lines, _ = lease("continue", FAKE_GRID_STOP="on2")
+    r, lines, _ = lease("continue", FAKE_GRID_STOP="on2", JSNN_DETERMINISM="1")
     assert r.returncode == 124 and [x for x in lines if x.startswith("GRID")] == [
         "GRID runs/determinism/on1", "GRID runs/determinism/off1"]
-    r, lines, _ = lease("continue")
+    r, lines, _ = lease("continue", JSNN_DETERMINISM="1")
     measure = [x for x in lines if x.startswith("MEASURE")]
     assert r.returncode == 0 and "--neuron-kernel pallas " in measure[0]
     assert "pallas_prefetch" not in measure[0] and "pallas_lean" not in measure[0]
@@ -219,9 +220,9 @@ def test_a_fresh_machine_goes_on_with_the_earlier_start_s_choice(lease, tmp_path
     r, lines, choice = lease("continue", JSNN_LEASE_CHOICE="measure pallas_prefetch")
     assert r.returncode == 0, r.stderr
     assert choice == "measure pallas_prefetch"
-    measure = [x for x in lines if x.startswith("MEASURE ")]
-    assert len(measure) == 1 and "--neuron-kernel pallas_prefetch" in measure[0]
-    assert "--kernels pallas_prefetch pallas_lean" in measure[0]  # the earlier gate is trusted
+    assert "neuron_kernel=pallas_prefetch " in _train_call(lines)  # the earlier gate is trusted
+    r, lines, _ = lease("continue", JSNN_DETERMINISM="1")
+    assert "--kernels pallas_prefetch pallas_lean" in [x for x in lines if x.startswith("MEASURE ")][0]
     (tmp_path / "fresh").mkdir()  # another fresh machine, given a kernel the lease does not train with
     r, _, _ = lease("continue", JSNN_LEASE_CHOICE="measure scan", JSNN_LEASE_STATE=str(tmp_path / "fresh"))
     assert r.returncode == 2 and "bad choice" in r.stderr
@@ -260,16 +261,16 @@ def test_pallas_lean_is_kept_where_the_5_seed_probe_has_it_fastest(lease):
 def test_a_failing_determinism_grid_is_tried_twice_then_the_precision_check_runs(lease):
     assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
     for _ in range(2):  # one grid fails: the step is not done (no marker), tried again
-        r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1")
+        r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
         assert any(x.startswith("MEASURE") for x in lines) and not any(x.startswith("TRAIN") for x in lines)
-    r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1")
+    r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
     assert "matmul_precision=float32" in _train_call(lines) and not any(x.startswith("MEASURE") for x in lines)
 
 
 def test_a_precision_run_that_fails_for_good_is_not_retried(lease):
     assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
-    assert lease("continue")[0].returncode == 0  # the determinism step
     r, lines, _ = lease("continue", FAKE_TRAIN_RC="1")  # e.g. a run stopped by a NaN: not a time-out
     assert r.returncode == 1 and "matmul_precision=float32" in _train_call(lines)
+    assert not any(x.startswith("MEASURE") for x in lines)  # the determinism step only when asked for
     r, lines, _ = lease("continue")
     assert "matmul_precision=default" in _train_call(lines)

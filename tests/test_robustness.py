@@ -125,8 +125,8 @@ def test_overview_figure_from_the_summaries(cli, run1, tmp_path):
 
 
 def test_deterministic_reaches_xla_flags_before_jax_starts():
-    """From the command line (an abbreviation too, as argparse takes one) the flag is in XLA_FLAGS before JAX
-    starts; loading the script imports no JAX."""
+    """From the command line, by default (and with --deterministic, an abbreviation too, as argparse takes one)
+    the flag is in XLA_FLAGS before JAX starts, not with --no-deterministic; loading the script imports no JAX."""
     import os
     import subprocess
     import sys
@@ -135,8 +135,9 @@ def test_deterministic_reaches_xla_flags_before_jax_starts():
         "import os, runpy, sys",
         "g = runpy.run_path('experiments/robustness.py')",
         "assert 'jax' not in sys.modules, 'loading the script imported JAX'",
-        "assert g['_wants_determinism'](['--determ']) and not g['_wants_determinism'](['--list'])",
-        "sys.argv = ['robustness.py', '--determ', '--list']",
+        "wants = g['_wants_determinism']",
+        "assert wants(['--determ']) and wants(['--list']) and not wants(['--no-determ', '--list'])",
+        "sys.argv = ['robustness.py', '--list']",
         "try:",
         "    runpy.run_path('experiments/robustness.py', run_name='__main__')",
         "except SystemExit as e:",
@@ -158,6 +159,17 @@ def test_deterministic_flag_is_added_once_and_only_before_jax_starts(cli, agents
     with pytest.raises(SystemExit, match="XLA_FLAGS lacks"):
         cli.main(["--custom", AWGN, "--out", str(tmp_path), "--deterministic"], agents={ROBOT: agents})
     assert not list(tmp_path.iterdir())
+    # by default: nothing to say on a CPU, whose ops repeat anyway; a warning on a GPU (not this test's machine)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cli._check_determinism(None)
+        cli._check_determinism(False)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    with pytest.warns(UserWarning, match="will not repeat bit for bit"):
+        cli._check_determinism(None)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        cli._check_determinism(False)  # --no-deterministic: asked for
 
 
 def test_gymnasium_spot_check(run1):
