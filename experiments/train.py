@@ -46,7 +46,9 @@ def parse_args(argv=None):
     p.add_argument("--bounds", help="FS-DDPG: a DDPG run directory or bounds.npz with the encoder bounds (E11)")
     p.add_argument("--quick", action="store_true",
                    help="laptop mode: 2 seeds, 20k steps, evaluation every 5k steps, 3 episodes")
-    p.add_argument("--max-minutes", type=float, help="stop cleanly after this long (resume with --resume)")
+    p.add_argument("--max-minutes", type=float,
+                   help="stop cleanly after this long, or before a chunk that would end past it (judged by the "
+                        "fastest chunk of its layout so far; resume with --resume)")
     p.add_argument("--checkpoint-minutes", type=float, default=5.0,
                    help="checkpoint the full training state (replay included) this often (between the chunks of"
                         " a longer evaluation group too), plus at a --max-minutes stop and at the end; 0 = after every"

@@ -203,6 +203,16 @@ def check_minutes(name: str, value: float | None) -> None:
         raise ValueError(f"{name} must be a finite number >= 0, got {value}")
 
 
+def time_is_up(elapsed_s: float, max_minutes: float | None, next_chunk_s: float | None) -> bool:
+    """Whether a run with `max_minutes` should stop after `elapsed_s` seconds: once they have passed, or where the
+    next chunk, expected to take `next_chunk_s` (the fastest chunk of its layout in this process; None before
+    one has run, its first including the compile), would end past them. A stop then leaves the evaluation and the
+    checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
+    if max_minutes is None:
+        return False
+    return elapsed_s + (next_chunk_s or 0.0) >= 60.0 * max_minutes
+
+
 def _bounds_key(bounds) -> tuple | None:
     """Encoder bounds (s_min, s_max) as the hashable key of the memoised programs (None: DDPG, no encoder)."""
     return None if bounds is None else tuple(tuple(np.asarray(b, np.float32).tolist()) for b in bounds)
@@ -256,8 +266,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
               shard: bool = True, stop_requested: Callable[[], bool] | None = None) -> RunResult:
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
-    Stops cleanly once `max_minutes` have passed (checked after every chunk: the snapshots not yet evaluated are
-    evaluated, then a checkpoint is written); `resume=True` continues from the last
+    Stops cleanly once `max_minutes` have passed, or before a chunk that would end past them (`time_is_up`; checked
+    after every chunk: the snapshots not yet evaluated are evaluated, then a checkpoint is written); `resume=True`
+    continues from the last
     checkpoint and gives the same numbers as an uninterrupted run on the same kind of machine (elsewhere it says
     so: `jsnn.provenance`; the run's `numerics` list every stretch of steps trained under other settings).
 
@@ -350,6 +361,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
     finished = steps >= config.total_steps
     split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
     last_checkpoint = None  # the first group always checkpoints: a killed run never repeats its compile
+    fastest_chunk: dict[int, float] = {}  # layout (id of its trainer) -> the fastest chunk's seconds in this process
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
@@ -357,6 +369,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         state, metrics = phase.chunk_seeds(state, config.eval_every // phase.config.envs_per_seed)
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         chunk_seconds = time.time() - t0
+        fastest_chunk[id(phase)] = min(chunk_seconds, fastest_chunk.get(id(phase), math.inf))
         sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
         split["chunks"] += chunk_seconds
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
@@ -368,7 +381,8 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             state = trainer_at(steps).adopt_seeds(state)
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
-        time_up = max_minutes is not None and (time.time() - start) / 60.0 >= max_minutes
+        time_up = not finished and time_is_up(time.time() - start, max_minutes,
+                                              fastest_chunk.get(id(trainer_at(steps))))
         stopping = not finished and stop_requested is not None and stop_requested()
         evaluating = len(pending) >= config.eval_group or finished or time_up
         if bar is None and not evaluating:

@@ -626,3 +626,11 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     (b / "final_eval.json").unlink()
     with pytest.raises(RunDirError, match="final_eval.json"):
         merge_runs([a, b], tmp_path / "m5")
+
+
+def test_a_run_stops_before_a_chunk_that_would_end_past_max_minutes():
+    from jsnn.run import time_is_up
+    assert not time_is_up(1e9, None, 10.0)  # no limit
+    assert time_is_up(60.0, 1.0, None) and not time_is_up(59.0, 1.0, None)  # no chunk of its layout yet: the clock
+    assert time_is_up(50.0, 1.0, 10.0) and not time_is_up(49.0, 1.0, 10.0)  # the next chunk would end past 60 s
+    assert time_is_up(0.0, 0.0, None)  # max_minutes=0: after the first chunk
