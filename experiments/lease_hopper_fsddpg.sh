@@ -119,8 +119,8 @@ if [[ $what == measure ]]; then
   # (1, only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
   # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without
   # (--no-deterministic), the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps
-  # (diagnose/scatter_adds.py); the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as
-  # well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
+  # (diagnose/scatter_adds.py); the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check,
+  # whether the GPU default (TF32 tensor cores) trains as well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
   # compares with session 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from
   # its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU
   # default layout, as far as the lease goes (below the measure path); what comes back is finalized in the

@@ -27,8 +27,8 @@ under perturbed physics (jsnn.robustness.EVAL_SOLVER_ITERATIONS).
 Common random numbers: both agents (every seed) see the same initial states and the same noise draws for the
 same (condition, episode); keys come from --seed and the episode index only. A grid repeats bit for bit from
 --seed, on a GPU too: the script turns on XLA's deterministic GPU ops before JAX starts (`--no-deterministic`: off,
-faster for branching robots, whose scatter-adds then make runs differ; RESULTS.md, session 45). `--gymnasium` re-runs a few grid
-points in Gymnasium's CPU MuJoCo with the same noise model, draws and initial states.
+faster for branching robots, whose scatter-adds then make runs differ; RESULTS.md, session 45). `--gymnasium`
+re-runs a few grid points in Gymnasium's CPU MuJoCo with the same noise model, draws and initial states.
 """
 
 from __future__ import annotations

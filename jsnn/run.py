@@ -361,7 +361,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
     finished = steps >= config.total_steps
     split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
     last_checkpoint = None  # the first group always checkpoints: a killed run never repeats its compile
-    fastest_chunk: dict[int, float] = {}  # layout (id of its trainer) -> the fastest chunk's seconds in this process
+    fastest_chunk: dict = {}  # layout (config.layout_at) -> its fastest chunk's seconds in this process
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
@@ -369,7 +369,8 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         state, metrics = phase.chunk_seeds(state, config.eval_every // phase.config.envs_per_seed)
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         chunk_seconds = time.time() - t0
-        fastest_chunk[id(phase)] = min(chunk_seconds, fastest_chunk.get(id(phase), math.inf))
+        layout = config.layout_at(steps)
+        fastest_chunk[layout] = min(chunk_seconds, fastest_chunk.get(layout, math.inf))
         sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
         split["chunks"] += chunk_seconds
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
@@ -382,7 +383,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
         time_up = not finished and time_is_up(time.time() - start, max_minutes,
-                                              fastest_chunk.get(id(trainer_at(steps))))
+                                              fastest_chunk.get(config.layout_at(steps)))
         stopping = not finished and stop_requested is not None and stop_requested()
         evaluating = len(pending) >= config.eval_group or finished or time_up
         if bar is None and not evaluating:
