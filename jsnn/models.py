@@ -48,8 +48,9 @@ BEST_DIR = "best"
 METRICS_FILE = "metrics.csv"
 FINAL_EVAL_FILE = "final_eval.json"
 MERGE_FILE = "merged_from.json"  # which run (and seed) each seed of a merged run came from (jsnn.run.merge_runs)
+OBSERVED_BOUNDS_FILE = "observed_bounds.npz"  # an FS-DDPG run's E11 statistics of its final evaluation
 # small files copied along with the required ones when they exist
-EXTRA_FILES = (FINAL_EVAL_FILE, "evaluation.json", "observed_bounds.npz", MERGE_FILE)
+EXTRA_FILES = (FINAL_EVAL_FILE, "evaluation.json", OBSERVED_BOUNDS_FILE, MERGE_FILE)
 _SEED_DIR = re.compile(r"^seed_(\d+)$")
 
 

@@ -34,7 +34,8 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE, MODELS_DIR
+from jsnn.models import (BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, METRICS_FILE, MODELS_DIR,
+                         OBSERVED_BOUNDS_FILE)
 
 TINY_ENV_VAR = "JSNN_NOTEBOOK_TINY"
 GL_BACKENDS = ("egl", "osmesa")
@@ -429,7 +430,7 @@ def notebook_magnitudes(models: Sequence, out_dir, episodes: int = 15, log=print
         return rb.load_or_compute_magnitudes(out_dir, m0.env_name, env, rb.EvalAgent.from_models(ddpg[0]),
                                              episodes=episodes, episode_length=T, source=str(ddpg[0].path),
                                              log=log)
-    observed = m0.path / "observed_bounds.npz"
+    observed = m0.path / OBSERVED_BOUNDS_FILE
     if observed.is_file():
         with np.load(observed) as f:
             if "mean_abs" in f:

@@ -33,7 +33,8 @@ from jsnn.agents import check_bounds, make_agent
 from jsnn.checkpoint import CheckpointDir, atomic_directory, atomic_write_text, save_pytree
 from jsnn.config import TrainConfig
 from jsnn.evaluate import make_evaluator, summarise_bounds
-from jsnn.models import BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, MERGE_FILE, METRICS_FILE, read_bounds_file
+from jsnn.models import (BEST_DIR, BOUNDS_FILE, CONFIG_FILE, FINAL_EVAL_FILE, MERGE_FILE, METRICS_FILE,
+                         OBSERVED_BOUNDS_FILE, read_bounds_file)
 from jsnn.train import make_train, with_matmul_precision
 
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
@@ -43,7 +44,7 @@ PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritte
 LOCK_FILE = ".train.lock"  # held (flock) by the one process training in a run directory; holds its pid
 # everything a training run writes besides config.json and its lock (removed when --force restarts a directory)
 RUN_OUTPUTS = ("checkpoints", BEST_DIR, "tensorboard", METRICS_FILE, FINAL_EVAL_FILE, BOUNDS_FILE,
-               "observed_bounds.npz", PROGRESS_FILE, "learning_curve.png", MERGE_FILE)
+               OBSERVED_BOUNDS_FILE, PROGRESS_FILE, "learning_curve.png", MERGE_FILE)
 
 
 class TrainingDiverged(RuntimeError):
@@ -622,7 +623,7 @@ def _final_evaluation(config, evaluate, best_actor, host, out: pathlib.Path,
     if config.algo == "ddpg":
         save_bounds(out / BOUNDS_FILE, **stats)
     else:
-        save_bounds(out / "observed_bounds.npz", **stats)
+        save_bounds(out / OBSERVED_BOUNDS_FILE, **stats)
     atomic_write_text(out / FINAL_EVAL_FILE, json.dumps(final, indent=2) + "\n")  # last: it marks a run finished
     print(f"final evaluation ({config.algo}, {config.env}): {final['mean']:.1f} +- {final['std']:.1f} over "
           f"{returns.size} episodes of {config.seeds} best models")
@@ -708,7 +709,8 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
     episodes) and merged_from.json (source run and seed of each k). The runs must have identical configs
     except `seed`, `seeds` and EXECUTION_FIELDS (kept per source in merged_from.json), distinct `seed`s and a
     final evaluation; FS-DDPG runs must share their encoder bounds, while DDPG runs' bounds (E11, over each
-    run's best-model rollouts) are joined into those of all the rollouts (`union_bounds`). The merged
+    run's best-model rollouts) are joined into those of all the rollouts (`union_bounds`), as are FS-DDPG runs'
+    observed_bounds.npz where every run has one. The merged
     directory is what evaluate.py, jsnn.models export and the robustness tools take."""
     import shutil
 
@@ -773,11 +775,14 @@ def merge_runs(run_dirs: list[str | pathlib.Path], out_dir: str | pathlib.Path, 
                 merged_final[key] = [f.get(key) for f in finals]
         merged_config = configs[0].replace(seeds=k, seed=min(seeds))
         config_lib.save(merged_config, tmp / CONFIG_FILE)
+        steps = [int(np.sum(f["lengths"])) for f in finals]
         if configs[0].algo == "fsddpg" or any(b is None for b in bounds):
             if (runs[0] / BOUNDS_FILE).is_file():
                 shutil.copy2(runs[0] / BOUNDS_FILE, tmp / BOUNDS_FILE)
+            if all((d / OBSERVED_BOUNDS_FILE).is_file() for d in runs):  # FS-DDPG's own rollouts: joined as DDPG's
+                observed = [read_bounds_file(d / OBSERVED_BOUNDS_FILE) for d in runs]
+                save_bounds(tmp / OBSERVED_BOUNDS_FILE, **union_bounds(observed, steps))
         else:
-            steps = [int(np.sum(f["lengths"])) for f in finals]
             save_bounds(tmp / BOUNDS_FILE, **union_bounds(bounds, steps))
         rows.sort(key=lambda r: (int(r["step"]), int(r["seed"])))
         _write_metrics(tmp, rows)

@@ -608,6 +608,16 @@ def test_merge_runs_joins_single_seed_runs(tmp_path):
     assert sorted({r["seed"] for r in rows}) == ["0", "1"] and len(rows) == 2 * cfg.total_steps // cfg.eval_every
     sources = json.loads((merged / "merged_from.json").read_text())
     assert [(s["seed"], s["config_seed"], s["neuron_kernel"]) for s in sources] == [(0, 0, "scan"), (1, 1, "pallas")]
+    # the FS-DDPG runs' own observation statistics, joined over both runs' rollouts (as DDPG's bounds.npz are)
+    with np.load(a / "observed_bounds.npz") as f:
+        obs_a = {k: f[k] for k in f.files}
+    obs_b = {"s_min": obs_a["s_min"] - 1.0, "s_max": obs_a["s_max"] + 2.0, "mean_abs": obs_a["mean_abs"] + 3.0}
+    np.savez(b / "observed_bounds.npz", **obs_b)
+    merged_obs = merge_runs([a, b], tmp_path / "merged_obs")
+    with np.load(merged_obs / "observed_bounds.npz") as f:
+        np.testing.assert_allclose(f["s_min"], obs_b["s_min"])
+        np.testing.assert_allclose(f["s_max"], obs_b["s_max"])
+        np.testing.assert_allclose(f["mean_abs"], obs_a["mean_abs"] + 1.5, rtol=1e-6)  # equal lengths: the mean
 
     with pytest.raises(RunDirError, match="already exists"):
         merge_runs([a, b], merged)
