@@ -11,9 +11,11 @@
 #
 # start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of
 # pallas and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update
-# takes at most JSNN_ONE_SEED_MS (default 0.92 ms: 1M updates plus environment steps and evaluations in ~19 min;
-# 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
-# runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
+# takes at most JSNN_ONE_SEED_MS (default 0.58 ms: 1M updates in 9.7 min, plus ~3.3 min of environment steps at 40
+# envs, ~1.5 of evaluations and ~4.5 of cold compiles (session 45), fill the ~19 min of training that three 480-s
+# calls give after the machine's start, ~5 min of the budget, and this start; until session 45 0.92, which left out
+# the compiles; 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next
+# unfinished seed of runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
 # need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
 # none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check
 # (FS-DDPG Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah
@@ -68,7 +70,7 @@ gate_status() {
 gpus=${JSNN_GPUS:-$(nvidia-smi -L 2>/dev/null | grep -c '^GPU')}
 if [[ $mode == start ]]; then
   probe="python3 experiments/diagnose/kernel_probe.py --kernels pallas pallas_prefetch --scan 5 --repeats 2"
-  threshold=${JSNN_ONE_SEED_MS:-0.92}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
+  threshold=${JSNN_ONE_SEED_MS:-0.58}  # 0: no one-seed run this lease (too little device time), so no one-seed probe
   one_seed_probe="; $probe --seeds 1 | tee $(printf %q "$state/jsnn-probe1.txt")"
   [[ $threshold == 0 ]] && one_seed_probe=""
   rm -f "$state/jsnn-probe1.txt" "$state/jsnn-gate.txt" "$state/jsnn-probe5.txt" "$state/jsnn-determinism-tries"

@@ -78,7 +78,7 @@ def lease(tmp_path):
     calls = tmp_path / "calls.txt"
     base = {"PATH": f"{real_bin}:{os.environ['PATH']}", "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
             "CALLS": str(calls), "OUT": str(tmp_path / "out"), "JSNN_LEASE_STATE": str(tmp_path / "state"),
-            "FAKE_GATE": "9 passed, 17 deselected, 92 warnings in 40.1s", "FAKE_MS1": "1.15 0.80",
+            "FAKE_GATE": "9 passed, 17 deselected, 92 warnings in 40.1s", "FAKE_MS1": "1.15 0.50",
             "FAKE_MS5": "1.70 1.50", "FAKE_FINITE": "True", "JSNN_GPUS": "1"}
     (tmp_path / "state").mkdir()
 
@@ -118,21 +118,24 @@ def test_a_fast_prefetch_kernel_that_passed_the_gate_trains_one_seed_for_good(le
 
 
 def test_pallas_is_kept_where_it_is_faster_or_prefetch_has_no_finite_loss(lease):
-    assert lease("start", FAKE_MS1="0.80 0.85")[2] == "seed pallas"
-    assert lease("start", FAKE_MS1="0.85 0.60", FAKE_FINITE="False")[2] == "seed pallas"
+    assert lease("start", FAKE_MS1="0.50 0.55")[2] == "seed pallas"
+    assert lease("start", FAKE_MS1="0.55 0.40", FAKE_FINITE="False")[2] == "seed pallas"
 
 
 def test_a_failed_gate_keeps_the_pallas_kernel(lease):
-    r, lines, choice = lease("start", FAKE_GATE="1 failed, 8 passed in 40.1s", FAKE_MS1="0.90 0.60")
+    r, lines, choice = lease("start", FAKE_GATE="1 failed, 8 passed in 40.1s", FAKE_MS1="0.55 0.40")
     assert r.returncode == 0, r.stderr
     assert choice == "seed pallas"
-    r, lines, choice = lease("start", FAKE_GATE="8 passed, 1 error in 40.1s", FAKE_MS1="0.90 0.60")
+    r, lines, choice = lease("start", FAKE_GATE="8 passed, 1 error in 40.1s", FAKE_MS1="0.55 0.40")
     assert r.returncode == 0, r.stderr
     assert choice == "seed pallas"
     assert "neuron_kernel=pallas " in _train_call(lines) + " "
 
 
 def test_a_slow_one_seed_update_measures_instead_of_training(lease):
+    # session 45's H200 (pallas_prefetch 0.751 ms) and session 44's H100 (1.010): a cold seed's 1M steps do not fit
+    for ms1 in ("1.156 0.751", "1.213 1.010"):
+        assert lease("start", FAKE_MS1=ms1)[2].startswith("measure ")
     r, lines, choice = lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="1.60 1.70")
     assert r.returncode == 0, r.stderr
     assert choice == "measure pallas"
