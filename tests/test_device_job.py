@@ -1,0 +1,46 @@
+"""experiments/device_job.sh, the wrapper of every GPU command: what it brings back of the compilation cache
+(only the entries written on the machine, not the carried-in ones that pushed the whole cache past the 16 MiB a
+returned file may hold in session 45), and its artifacts. No GPU, no wheels: a stand-in site folder and command."""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import subprocess
+import tarfile
+
+REPO = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _names(tgz: pathlib.Path) -> set[str]:
+    with tarfile.open(tgz) as t:
+        return {m.name.removeprefix("./") for m in t.getmembers() if m.isfile()}
+
+
+def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
+    root = tmp_path / "repo"
+    (root / "experiments").mkdir(parents=True)
+    shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
+    (root / ".xla-cache").mkdir()
+    (root / ".xla-cache" / "carried-entry").write_text("compiled elsewhere")  # carried in: not sent back
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / ".from.whl").touch()  # the wheels are installed on this "machine"
+    out = tmp_path / "out"
+    env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120", "JSNN_JOB_SECONDS": "60"}
+
+    def job(command):
+        shutil.rmtree(out, ignore_errors=True)
+        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        return out / "xla-cache.tgz"
+
+    tgz = job("mkdir -p runs/xla-cache/sub runs/metrics && echo a > runs/xla-cache/new-1 && "
+              "echo b > runs/xla-cache/sub/new-2 && echo 1 > runs/metrics/m.csv")
+    assert _names(tgz) == {"new-1", "sub/new-2"}
+    assert "metrics/m.csv" in {n.removeprefix("runs/") for n in _names(out / "artifacts.tgz")}
+    # a later call on the same warm machine returns only what it wrote itself
+    assert _names(job("echo c > runs/xla-cache/new-3")) == {"new-3"}
+    assert not job("true").exists()  # nothing compiled: no file
