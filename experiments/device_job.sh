@@ -9,14 +9,14 @@
 # models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
 # (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
 #
-# The compilation cache also outlives the machine: its entries written on this machine (not those carried in, nor
-# those an earlier call on it returned) come back as $OUT/xla-cache.tgz (if at most 16 MiB, the most one file from
-# $OUT may be; until session 45 the whole cache came back, which the carried-in entries pushed over that). The carry holds 64 MiB with the tracked files (17 MiB in session 36) and .whl/ (40 MiB,
-# peers' wheels included): a cache fits beside them only when small, or beside a .whl/ without the peers'. Unpacked here
-# into .xla-cache/ (git-ignored) and named in a later call's carry ([".whl", ".xla-cache"]), it seeds runs/xla-cache on
-# a fresh machine, whose programs then load instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by
-# card, JAX version and XLA flags, so H100 and H200 entries share the folder. Add a returned file to it with
-# `tar xzf FILES_AT/xla-cache.tgz -C .xla-cache`.
+# The compilation cache also outlives the machine: its entries written on this machine (not those carried in, nor those
+# an earlier call on it returned) come back as $OUT/xla-cache.tgz (if at most 16 MiB, the most one file from $OUT may
+# be; until session 45 the whole cache came back, which the carried-in entries pushed over that). The carry holds 64 MiB
+# with the tracked files (17 MiB in session 36) and .whl/ (40 MiB, peers' wheels included): a cache fits beside them
+# only when small, or beside a .whl/ without the peers'. Unpacked here into .xla-cache/ (git-ignored) and named in a
+# later call's carry ([".whl", ".xla-cache"]), it seeds runs/xla-cache on a fresh machine, whose programs then load
+# instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by card, JAX version and XLA flags, so H100 and
+# H200 entries share the folder. Add a returned file to it with `tar xzf FILES_AT/xla-cache.tgz -C .xla-cache`.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 # JSNN_WHEELS: the carried wheel folder, .whl (everything, the peers' wheels too) or .whl-core (what training and
@@ -35,8 +35,9 @@ export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in a
 out=${OUT:-/tmp/device-out}
 mkdir -p runs/xla-cache "$out"
 if [[ -d .xla-cache ]]; then cp -rn .xla-cache/. runs/xla-cache/; fi
-# the cache's entries before the command: the ones not to bring back
-cache_entries() { (cd runs/xla-cache && find . -type f | sort); }
+# the cache's entries before the command: the ones not to bring back (unless an earlier device_job of the same tool
+# call wrote them: $OUT starts empty at each call, and $OUT/.xla-cache-new lists what this call's jobs wrote)
+cache_entries() { (cd runs/xla-cache && find . -type f | LC_ALL=C sort); }
 cache_before=$(cache_entries)
 # the card, and the machine's kernel (4.4.0: gVisor, whose GPU proxy slows every kernel launch)
 { nvidia-smi --query-gpu=name,memory.used --format=csv,noheader; echo "kernel $(uname -r)"; } 2>/dev/null \
@@ -75,10 +76,12 @@ timeout -k 15 "$job_seconds" "$@" 2>&1 \
   | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
 rc=${PIPESTATUS[0]}
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
-new_entries=$(comm -13 <(echo "$cache_before") <(cache_entries))
+new_list=$out/.xla-cache-new
+{ cat "$new_list" 2>/dev/null; LC_ALL=C comm -13 <(echo "$cache_before") <(cache_entries); } | sed '/^$/d' \
+  | LC_ALL=C sort -u >"$new_list.tmp" && mv "$new_list.tmp" "$new_list"
 rm -f "$out/xla-cache.tgz"
-if [[ -n $new_entries ]]; then
-  tar czf "$out/xla-cache.tgz" -C runs/xla-cache -T <(echo "$new_entries") 2>/dev/null || rm -f "$out/xla-cache.tgz"
+if [[ -s $new_list ]]; then
+  tar czf "$out/xla-cache.tgz" -C runs/xla-cache -T "$new_list" 2>/dev/null || rm -f "$out/xla-cache.tgz"
 fi
 if [[ -f $out/xla-cache.tgz ]] && (( $(stat -c %s "$out/xla-cache.tgz") > 16 * 1024 * 1024 )); then
   echo "xla-cache.tgz over 16 MiB: not brought back" | tee -a "$out/log.txt"; rm -f "$out/xla-cache.tgz"

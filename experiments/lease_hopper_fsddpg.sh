@@ -9,18 +9,18 @@
 # (A machine taken back mid-call leaves a fresh one that ran no start: `JSNN_LEASE_CHOICE="measure pallas_prefetch"
 # ... continue` goes on with the earlier start's choice, its log's "choice:", and skips the gate it passed.)
 #
-# start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of
-# pallas and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update
-# takes at most JSNN_ONE_SEED_MS (default 0.58 ms: 1M updates in 9.7 min, plus ~3.3 min of environment steps at 40
-# envs, ~1.5 of evaluations and ~4.5 of cold compiles (session 45), fill the ~19 min of training that three 480-s
-# calls give after the machine's start, ~5 min of the budget, and this start; until session 45 0.92, which left out
-# the compiles; 0: no one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next
-# unfinished seed of runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that
-# need no run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0:
-# none, the gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check
-# (FS-DDPG Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah
-# FS-DDPG on 5 seeds (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done
-# on an H100 in session 44, BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
+# start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of pallas
+# and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update takes at
+# most JSNN_ONE_SEED_MS (default 0.58 ms: 1M updates in 9.7 min, plus ~3.3 min of environment steps at 40 envs, ~1.5 of
+# evaluations and ~4.5 of cold compiles (session 45), fill the ~19 min of training that three 480-s calls give after the
+# machine's start, ~5 min of the budget, and this start; until session 45 0.92, which left out the compiles; 0: no
+# one-seed probe) a one-seed run for good (reproduce.sh's JSNN_SEED_RUNS=5: the next unfinished seed of
+# runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that need no
+# run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0: none, the
+# gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check (FS-DDPG
+# Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds
+# (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in session 44,
+# BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
 # On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
 # protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
 # trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
@@ -104,30 +104,35 @@ if [[ $mode == start ]]; then
 elif [[ $mode != continue ]]; then
   echo "usage: lease_hopper_fsddpg.sh start|continue" >&2; exit 2
 fi
+valid_choice() { [[ $1 =~ ^(measure|seed|full)$ && $2 =~ ^pallas(_prefetch|_lean)?$ ]]; }
 if [[ ! -f $choice && -n ${JSNN_LEASE_CHOICE:-} ]]; then
   # a fresh machine after the lease's last one was taken back mid-call (session 45): go on with what that machine's
-  # start chose (its log line "choice: ..."), trusting its gate, instead of spending start's ~80 s again
-  echo "$JSNN_LEASE_CHOICE" >"$choice"
-  echo "passed on an earlier machine of this lease (JSNN_LEASE_CHOICE=$JSNN_LEASE_CHOICE)" >"$state/jsnn-gate.txt"
+  # start chose (its log line "choice: ..."), instead of spending start's ~80 s again; its gate passed if the choice
+  # names a prefetching kernel (start keeps pallas where the gate failed)
+  read -r what kernel <<<"$JSNN_LEASE_CHOICE"
+  valid_choice "$what" "${kernel:-}" || { echo "bad JSNN_LEASE_CHOICE '$JSNN_LEASE_CHOICE': want measure|seed|full \
+and a pallas kernel" >&2; exit 2; }
+  echo "$what $kernel" >"$choice"
+  gate_note="passed on an earlier machine of this lease (JSNN_LEASE_CHOICE=$JSNN_LEASE_CHOICE)"
+  [[ $kernel == pallas ]] && gate_note="1 failed or not run (JSNN_LEASE_CHOICE names pallas)"
+  echo "$gate_note" >"$state/jsnn-gate.txt"
 fi
 [[ -f $choice ]] || { echo "no $choice: this machine ran no 'start' (a fresh machine: run start, or name start's \
 choice in JSNN_LEASE_CHOICE)" >&2; exit 2; }
 read -r what kernel <"$choice"
-[[ $what =~ ^(measure|seed|full)$ && $kernel =~ ^pallas(_prefetch|_lean)?$ ]] || {
-  echo "bad choice '$what $kernel' (from $choice or JSNN_LEASE_CHOICE): want measure|seed|full and a pallas kernel" >&2
-  exit 2; }
+valid_choice "$what" "${kernel:-}" || { echo "bad choice '$what ${kernel:-}' in $choice: run start" >&2; exit 2; }
 if [[ $what == measure ]]; then
-  # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine):
-  # (1, only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
-  # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without
-  # (--no-deterministic), the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps
-  # (diagnose/scatter_adds.py); the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check,
-  # whether the GPU default (TF32 tensor cores) trains as well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 first (alone it
-  # compares with session 37's run, TF32 on an H200), then the default; a step stopped by its limit resumes from
-  # its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU
-  # default layout, as far as the lease goes (below the measure path); what comes back is finalized in the
-  # session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session
-  # 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
+  # each continue runs the first step not yet done on this warm machine (runs/ outlives the calls, not the machine): (1,
+  # only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
+  # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without (--no-deterministic),
+  # the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py);
+  # the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32
+  # tensor cores) trains as well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout,
+  # float32 first (alone it compares with session 37's run, TF32 on an H200), then the default; a step stopped by its
+  # limit resumes from its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in
+  # the GPU default layout, as far as the lease goes (below the measure path); what comes back is finalized in the
+  # session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session 44's
+  # first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
   # done once its four grids are written (runs/determinism/done; the probes after them are extras); a call stopped
   # part way leaves the grids it wrote on the warm machine and the next runs only the others; after two tries, on

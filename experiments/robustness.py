@@ -48,10 +48,12 @@ _ENVS: dict = {}  # robot -> env, reused across calls so compiled programs are r
 DETERMINISTIC_FLAG = "--xla_gpu_deterministic_ops=true"
 
 
-def deterministic_xla_flags(flags: str) -> str:
-    """XLA_FLAGS with XLA's deterministic GPU ops added (`--deterministic`): scatters without atomic additions,
-    no autotuning (XLA's notes on determinism name scatter among the GPU's nondeterministic ops)."""
-    return flags if DETERMINISTIC_FLAG in flags.split() else f"{flags} {DETERMINISTIC_FLAG}".strip()
+def deterministic_xla_flags(flags: str, on: bool = True) -> str:
+    """XLA_FLAGS with XLA's deterministic GPU ops added (`--deterministic`, the default: scatters without atomic
+    additions, no autotuning; XLA's notes on determinism name scatter among the GPU's nondeterministic ops), or,
+    `on=False` (`--no-deterministic`), removed where the environment had them."""
+    kept = [f for f in flags.split() if f != DETERMINISTIC_FLAG]
+    return " ".join(kept + [DETERMINISTIC_FLAG] if on else kept)
 
 
 def parse_args(argv=None):
@@ -89,8 +91,8 @@ def parse_args(argv=None):
                         "fast one on this machine, jsnn.neurons.host_kernel)")
     p.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None,
                    help="XLA's deterministic GPU ops (%s; on by default): grids that repeat bit for bit on a GPU, "
-                        "where HalfCheetah's did not without them (two runs differed by up to 0.19 in relative "
-                        "return; with them identical, at 1.9x its running time: RESULTS.md, session 45). "
+                        "where HalfCheetah's did not without them (two runs differed by up to 0.36 in relative "
+                        "return; with them identical, at 1.9x its running time: RESULTS.md, sessions 44-45). "
                         "--no-deterministic: faster, not repeatable on a GPU. XLA reads its flags when JAX starts: "
                         "the script sets them before; in a process whose JAX has started, set XLA_FLAGS first"
                    % DETERMINISTIC_FLAG)
@@ -182,7 +184,6 @@ def main(argv=None, agents=None):
     from jsnn.neurons import KERNELS
 
     args = parse_args(argv)
-    _check_determinism(args.deterministic)
     if args.neuron_kernel is not None and args.neuron_kernel not in KERNELS:
         raise SystemExit(f"--neuron-kernel {args.neuron_kernel!r} is unknown; known: {list(KERNELS)}")
     for name, default in (("solver_iterations", rb.EVAL_SOLVER_ITERATIONS), ("ls_iterations", rb.EVAL_LS_ITERATIONS)):
@@ -208,6 +209,7 @@ def main(argv=None, agents=None):
     if not selected:
         raise SystemExit("nothing to run: pass --experiment ID [ID ...] | all, --custom or --experiments-file "
                          "(--list shows the registry)")
+    _check_determinism(args.deterministic)  # where grids will run
     out.mkdir(parents=True, exist_ok=True)
     timing_file = out / "timing.json"
     timing = json.loads(timing_file.read_text()) if timing_file.is_file() else {}
@@ -308,8 +310,8 @@ def _check_determinism(asked: bool | None) -> None:
 
 
 if __name__ == "__main__":
-    if _wants_determinism(sys.argv[1:]):  # before anything imports JAX (off with --no-deterministic)
-        os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""))
+    # before anything imports JAX: on by default, off (even where XLA_FLAGS had them) with --no-deterministic
+    os.environ["XLA_FLAGS"] = deterministic_xla_flags(os.environ.get("XLA_FLAGS", ""), _wants_determinism(sys.argv[1:]))
     from envs import CpuBatchLimitError
     from jsnn.models import ModelLoadError
     from jsnn.robustness import ExperimentError

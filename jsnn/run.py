@@ -206,8 +206,8 @@ def check_minutes(name: str, value: float | None) -> None:
 
 def time_is_up(elapsed_s: float, max_minutes: float | None, next_chunk_s: float | None) -> bool:
     """Whether a run with `max_minutes` should stop after `elapsed_s` seconds: once they have passed, or where the
-    next chunk, expected to take `next_chunk_s` (the fastest chunk of its layout in this process; None before
-    one has run, its first including the compile), would end past them. A stop then leaves the evaluation and the
+    next chunk, expected to take `next_chunk_s` (the fastest chunk of its layout in this process after the first,
+    which includes the compile; None before a second has run), would end past them. A stop then leaves the evaluation and the
     checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
     if max_minutes is None:
         return False
@@ -362,7 +362,14 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
     finished = steps >= config.total_steps
     split = {"chunks": 0.0, "evaluation": 0.0, "checkpoints+logs": 0.0}  # seconds of this process, for the log
     last_checkpoint = None  # the first group always checkpoints: a killed run never repeats its compile
-    fastest_chunk: dict = {}  # layout (config.layout_at) -> its fastest chunk's seconds in this process
+    # layout (config.layout_at) -> its fastest chunk's seconds in this process, not counting its first (the compile)
+    fastest_chunk: dict = {}
+    layouts_run: set = set()
+
+    def time_up_now() -> bool:  # at the loop's current `steps` and `finished`
+        return not finished and time_is_up(time.time() - start, max_minutes,
+                                           fastest_chunk.get(config.layout_at(steps)))
+
     while not finished:
         end = steps + config.eval_every
         t0 = time.time()
@@ -371,7 +378,9 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         metrics = jax.tree.map(sharding.to_host, host_view(metrics))
         chunk_seconds = time.time() - t0
         layout = config.layout_at(steps)
-        fastest_chunk[layout] = min(chunk_seconds, fastest_chunk.get(layout, math.inf))
+        if layout in layouts_run:
+            fastest_chunk[layout] = min(chunk_seconds, fastest_chunk.get(layout, math.inf))
+        layouts_run.add(layout)
         sps = (end - steps) * config.seeds / max(chunk_seconds, 1e-9)
         split["chunks"] += chunk_seconds
         _check_finite(state, metrics, end)  # padded rows copy the last seed: the first bad row is a real one
@@ -383,8 +392,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             state = trainer_at(steps).adopt_seeds(state)
         pending.append((steps, jax.tree.map(sharding.to_host, host_view(state.actor)), metrics, sps))
         finished = steps >= config.total_steps
-        time_up = not finished and time_is_up(time.time() - start, max_minutes,
-                                              fastest_chunk.get(config.layout_at(steps)))
+        time_up = time_up_now()
         stopping = not finished and stop_requested is not None and stop_requested()
         evaluating = len(pending) >= config.eval_group or finished or time_up
         if bar is None and not evaluating:
@@ -399,6 +407,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             pending = []
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
+            time_up = time_up or time_up_now()  # the evaluation took its time too: stop now, not a chunk later
             _write_best_models(out, best_actor, config.seeds)
             _write_progress(out, config, host)
             _write_metrics(out, host["rows"])

@@ -30,8 +30,9 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     out = tmp_path / "out"
     env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120", "JSNN_JOB_SECONDS": "60"}
 
-    def job(command):
-        shutil.rmtree(out, ignore_errors=True)
+    def job(command, fresh_out=True):  # fresh_out: a new tool call (its $OUT starts empty)
+        if fresh_out:
+            shutil.rmtree(out, ignore_errors=True)
         r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 0, r.stdout + r.stderr
@@ -44,3 +45,6 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     # a later call on the same warm machine returns only what it wrote itself
     assert _names(job("echo c > runs/xla-cache/new-3")) == {"new-3"}
     assert not job("true").exists()  # nothing compiled: no file
+    # two jobs in one tool call (lease_hopper_fsddpg.sh start: the gate, then training): both jobs' entries
+    job("echo d > runs/xla-cache/new-4")
+    assert _names(job("echo e > 'runs/xla-cache/new 5'", fresh_out=False)) == {"new-4", "new 5"}

@@ -226,9 +226,16 @@ def test_a_fresh_machine_goes_on_with_the_earlier_start_s_choice(lease, tmp_path
     assert "neuron_kernel=pallas_prefetch " in _train_call(lines)  # the earlier gate is trusted
     r, lines, _ = lease("continue", JSNN_DETERMINISM="1")
     assert "--kernels pallas_prefetch pallas_lean" in [x for x in lines if x.startswith("MEASURE ")][0]
-    (tmp_path / "fresh").mkdir()  # another fresh machine, given a kernel the lease does not train with
-    r, _, _ = lease("continue", JSNN_LEASE_CHOICE="measure scan", JSNN_LEASE_STATE=str(tmp_path / "fresh"))
-    assert r.returncode == 2 and "bad choice" in r.stderr
+    fresh = tmp_path / "fresh"  # another fresh machine: a mistyped choice is refused and leaves nothing behind
+    fresh.mkdir()
+    r, _, _ = lease("continue", JSNN_LEASE_CHOICE="measure scan", JSNN_LEASE_STATE=str(fresh))
+    assert r.returncode == 2 and "bad JSNN_LEASE_CHOICE" in r.stderr and not list(fresh.iterdir())
+    # start's choice where its gate failed (pallas): no prefetching kernel is trusted on the fresh machine
+    shutil.rmtree(tmp_path / "repo" / "runs" / "determinism")  # (the first machine's step done above)
+    r, lines, _ = lease("continue", JSNN_LEASE_CHOICE="measure pallas", JSNN_LEASE_STATE=str(fresh),
+                        JSNN_DETERMINISM="1")
+    measure = [x for x in lines if x.startswith("MEASURE ")][0]
+    assert r.returncode == 0 and "--kernels pallas --" in measure and "pallas_prefetch" not in measure
 
 
 def test_no_5_seed_probe_when_even_that_does_not_fit(lease):

@@ -147,6 +147,13 @@ def test_deterministic_reaches_xla_flags_before_jax_starts():
     r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().splitlines()[-1] == "--xla_gpu_deterministic_ops=true"
+    # --no-deterministic takes them out of an inherited XLA_FLAGS too
+    off = code.replace("'robustness.py', '--list']", "'robustness.py', '--list', '--no-deterministic']")
+    off = off.replace("print(os.environ['XLA_FLAGS'])", "print(repr(os.environ['XLA_FLAGS']))")
+    env["XLA_FLAGS"] = "--xla_gpu_deterministic_ops=true --xla_foo=1"
+    r = subprocess.run([sys.executable, "-c", off], cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().splitlines()[-1] == "'--xla_foo=1'"
 
 
 def test_deterministic_flag_is_added_once_and_only_before_jax_starts(cli, agents, tmp_path, monkeypatch):
@@ -154,12 +161,14 @@ def test_deterministic_flag_is_added_once_and_only_before_jax_starts(cli, agents
     assert cli.deterministic_xla_flags("") == flag
     assert cli.deterministic_xla_flags("--xla_foo=1") == f"--xla_foo=1 {flag}"
     assert cli.deterministic_xla_flags(f"--xla_foo=1 {flag}") == f"--xla_foo=1 {flag}"  # not twice
+    assert cli.deterministic_xla_flags(f"{flag} --xla_foo=1", on=False) == "--xla_foo=1"  # --no-deterministic
     # in a process whose JAX has started without it, --deterministic cannot take effect: a clear error, no grid
     monkeypatch.setenv("XLA_FLAGS", "--xla_foo=1")
     with pytest.raises(SystemExit, match="XLA_FLAGS lacks"):
         cli.main(["--custom", AWGN, "--out", str(tmp_path), "--deterministic"], agents={ROBOT: agents})
     assert not list(tmp_path.iterdir())
-    # by default: nothing to say on a CPU, whose ops repeat anyway; a warning on a GPU (not this test's machine)
+    # by default: nothing to say on a CPU, whose ops repeat anyway; a warning on a GPU
+    monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         cli._check_determinism(None)
