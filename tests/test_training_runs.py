@@ -222,14 +222,26 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert (after.hits - before.hits, after.misses) == (2, before.misses)
 
 
-def test_the_evaluation_cadence_leaves_the_training_numbers_alone(tmp_path):
+def test_the_evaluation_cadence_leaves_the_training_numbers_alone(tmp_path, monkeypatch):
     """eval_group only batches the evaluations (README, "Training"): evaluating every chunk or every third gives
-    the same training draws, losses and evaluations (RESULTS.md, "FS-DDPG on HalfCheetah", asks it)."""
-    rows = {}
+    the same training draws, losses and evaluations (RESULTS.md, "FS-DDPG on HalfCheetah", asks it). Also: what
+    the --max-minutes check expects of the next chunk (jsnn.run.time_is_up): nothing after a layout's first chunk
+    (its compile), then the chunks since; checked again after an evaluation."""
+    import jsnn.run as run_lib
+
+    rows, expected_next = {}, {}
+    original = run_lib.time_is_up
     for group in (1, 3):
         cfg = _pendulum_config(eval_group=group, seeds=1)
-        train_run(cfg, tmp_path / f"g{group}", progress=False, tensorboard=False, checkpoint_minutes=1e6)
+        seen = expected_next[group] = []
+        monkeypatch.setattr(run_lib, "time_is_up", lambda e, m, nxt, seen=seen: seen.append(nxt) or original(e, m, nxt))
+        train_run(cfg, tmp_path / f"g{group}", progress=False, tensorboard=False, checkpoint_minutes=1e6,
+                  max_minutes=1e6)
         rows[group] = list(csv.DictReader((tmp_path / f"g{group}" / "metrics.csv").open()))
+    # 3 chunks: after the first nothing to go by, after the second its time; after the third the run is done
+    assert expected_next[1][:2] == [None, None] and len(expected_next[1]) == 4  # every chunk evaluated: twice each
+    assert expected_next[1][2] == expected_next[1][3] > 0
+    assert expected_next[3][0] is None and len(expected_next[3]) == 2 and expected_next[3][1] > 0
     assert len(rows[1]) == len(rows[3]) == 3
     for a, b in zip(rows[1], rows[3], strict=True):
         for k in ("step", "train_return", "critic_loss", "actor_loss", "q_mean", "eval_return_mean"):
