@@ -57,6 +57,17 @@ def _pm(mean, std) -> str:
     return f"{mean:.0f} +- {std:.0f}"
 
 
+def _per_run(value, fmt=str) -> str | None:
+    """A final_eval.json field of one run (a value) or of merged runs (a list, one entry per run:
+    jsnn.run.merge_runs), as text: entries joined by " / " ("-" for a run without it), repeats shown once;
+    None where no run has it."""
+    values = value if isinstance(value, list) else [value]
+    if all(v is None for v in values):
+        return None
+    texts = ["-" if v is None else fmt(v) for v in values]
+    return " / ".join(dict.fromkeys(texts)) if len(set(texts)) == 1 else " / ".join(texts)
+
+
 def table_rows(robot: str, runs: dict[str, dict | None]) -> list[str]:
     lines = []
     for algo in ALGOS:
@@ -76,9 +87,11 @@ def table_rows(robot: str, runs: dict[str, dict | None]) -> list[str]:
             g = s["gym"]["gymnasium"]
             gym = _pm(g["mean"], g["std"])
         wall = "n/a" if f["wall_seconds"] is None else f"{f['wall_seconds'] / 60:.1f} min"
-        stopped = "" if f.get("steps_trained") is None else f" (training stopped at {f['steps_trained']:,} steps)"
+        steps = _per_run(f.get("steps_trained"), lambda v: f"{v:,}")
+        stopped = "" if steps is None else f" (training stopped at {steps} steps)"
+        device = _per_run(f.get("training_device")) or f.get("device") or "n/a"
         lines.append(f"| {robot} | {algo} | {_pm(f['mean'], f['std'])}{stopped} | {gym} | {study} | {wall} | "
-                     f"{f.get('training_device', f['device']) or 'n/a'} |")
+                     f"{device} |")
     return lines
 
 

@@ -386,3 +386,17 @@ def test_solver_caps_along_trained_gaits(ddpg_run, capsys):
     assert solver_caps.main(["--models", str(ddpg_run[0]), "--caps", "4", "--starts", "1", "--steps", "20"]) == 0
     out = capsys.readouterr().out
     assert "inverted_pendulum" in out and "cap 4/8: 0 of" in out and "steps stop short" in out
+
+
+def test_report_rows_of_a_merged_run_name_each_run_s_steps_and_device():
+    """A merged run's final_eval.json keeps steps_trained and training_device per run (jsnn.run.merge_runs)."""
+    report_cli = load_script("experiments/report.py")
+    final = {"mean": 1977.2, "std": 553.6, "wall_seconds": None, "device": "cpu",
+             "steps_trained": [200000, 170000], "training_device": ["cpu", "cpu"]}
+    row = report_cli.table_rows("halfcheetah", {"fsddpg": {"final": final, "gym": None}, "ddpg": None})[0]
+    assert "1977 +- 554 (training stopped at 200,000 / 170,000 steps)" in row and row.endswith("| n/a | cpu |")
+    one = report_cli.table_rows("hopper", {"ddpg": {"final": dict(final, steps_trained=640000,
+                                                                   training_device="NVIDIA H100"), "gym": None}})
+    assert "(training stopped at 640,000 steps)" in one[1] and one[1].endswith("| NVIDIA H100 |")
+    finished = dict(final, steps_trained=[None, None], training_device=None)
+    assert "stopped" not in report_cli.table_rows("hopper", {"ddpg": {"final": finished, "gym": None}})[1]
