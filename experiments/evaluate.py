@@ -4,7 +4,8 @@ RUN_DIR is a training run directory (runs/<algo>-<env>) or a shipped model (mode
 <robot>-<agent>). Each seed's best model runs N deterministic episodes (default 15, the study's protocol) in
 MJX, all in one batched rollout; with --gymnasium also in Gymnasium's CPU MuJoCo (v4, float64) through
 jsnn.gym_adapter. By default the Gymnasium episodes start from exactly the MJX episodes' initial states
-(paired comparison; --gym-own-starts uses Gymnasium's own reset noise instead). Prints per-seed and overall
+(paired comparison; --gym-own-starts uses Gymnasium's own reset noise instead). A seed's starts come from --seed
+and its seed id alone (`episode_keys`): its numbers do not change when other seeds join it. Prints per-seed and overall
 mean +- std (over all episodes of all seeds), MJX and Gymnasium side by side, and writes RUN_DIR/evaluation.json.
 """
 
@@ -42,6 +43,16 @@ def _stats(returns, lengths) -> dict:
             "mean_length": float(np.mean(lengths))}
 
 
+def episode_keys(seed: int, seed_ids, episodes: int):
+    """The start keys [S, E, 2] of each model's episodes: from `seed` and the model's own seed id only, so a seed's
+    episodes are the same whichever other seeds the directory holds (a merged run, one seed alone). Until session
+    45 one split of `seed` over all S x E episodes gave a seed other starts when seeds were added."""
+    import jax
+
+    root = jax.random.PRNGKey(seed)
+    return jax.numpy.stack([jax.random.split(jax.random.fold_in(root, k), episodes) for k in seed_ids])
+
+
 def evaluate_mjx(models, episodes: int, seed: int, episode_length: int):
     """Returns (returns [S, E], lengths [S, E], keys [S, E, 2]) of a batched MJX evaluation."""
     import jax
@@ -50,8 +61,7 @@ def evaluate_mjx(models, episodes: int, seed: int, episode_length: int):
     from jsnn.evaluate import make_evaluator
 
     env = models.make_env()
-    keys = jax.random.split(jax.random.PRNGKey(seed), models.num_seeds * episodes).reshape(
-        models.num_seeds, episodes, -1)
+    keys = episode_keys(seed, models.seed_ids, episodes)
     evaluate = make_evaluator(env, models.agent, episode_length)
     res = evaluate(jax.tree.map(jax.numpy.asarray, models.actor_params), keys)
     return np.asarray(res.episode_return, np.float64), np.asarray(res.length), keys, env

@@ -400,3 +400,14 @@ def test_report_rows_of_a_merged_run_name_each_run_s_steps_and_device():
     assert "(training stopped at 640,000 steps)" in one[1] and one[1].endswith("| NVIDIA H100 |")
     finished = dict(final, steps_trained=[None, None], training_device=None)
     assert "stopped" not in report_cli.table_rows("hopper", {"ddpg": {"final": finished, "gym": None}})[1]
+
+
+def test_a_seed_s_evaluation_starts_do_not_depend_on_the_other_seeds():
+    """evaluate.py's start keys come from --seed and each model's seed id alone (a merged run's seed 0 starts as
+    it did alone), distinct across seeds and episodes."""
+    keys = np.asarray(evaluate_cli.episode_keys(0, (0, 1), 15))
+    assert keys.shape == (2, 15, 2)
+    np.testing.assert_array_equal(keys[:1], np.asarray(evaluate_cli.episode_keys(0, (0,), 15)))
+    np.testing.assert_array_equal(keys[1:], np.asarray(evaluate_cli.episode_keys(0, (1,), 15)))
+    assert len({tuple(k) for k in keys.reshape(-1, 2)}) == 30
+    assert not np.array_equal(keys, np.asarray(evaluate_cli.episode_keys(1, (0, 1), 15)))  # --seed matters
