@@ -65,7 +65,7 @@ def _per_run(value, fmt=str) -> str | None:
     if all(v is None for v in values):
         return None
     texts = ["-" if v is None else fmt(v) for v in values]
-    return " / ".join(dict.fromkeys(texts)) if len(set(texts)) == 1 else " / ".join(texts)
+    return texts[0] if len(set(texts)) == 1 else " / ".join(texts)
 
 
 def table_rows(robot: str, runs: dict[str, dict | None]) -> list[str]:

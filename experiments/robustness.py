@@ -286,10 +286,8 @@ def main(argv=None, agents=None):
 
 def _wants_determinism(argv) -> bool:
     """Whether the command line leaves XLA's deterministic ops on (the default; --no-deterministic turns them
-    off; abbreviations too, as argparse takes them)."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=True)
-    return pre.parse_known_args(argv)[0].deterministic
+    off): parse_args itself, which imports no JAX (a bad command line stops here, with its usual message)."""
+    return parse_args(argv).deterministic is not False
 
 
 def _check_determinism(asked: bool | None) -> None:

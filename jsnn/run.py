@@ -207,8 +207,8 @@ def check_minutes(name: str, value: float | None) -> None:
 def time_is_up(elapsed_s: float, max_minutes: float | None, next_chunk_s: float | None) -> bool:
     """Whether a run with `max_minutes` should stop after `elapsed_s` seconds: once they have passed, or where the
     next chunk, expected to take `next_chunk_s` (the fastest chunk of its layout in this process after the first,
-    which includes the compile; None before a second has run), would end past them. A stop then leaves the evaluation and the
-    checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
+    which includes the compile; None before a second has run), would end past them. A stop then leaves the
+    evaluation and the checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
     if max_minutes is None:
         return False
     return elapsed_s + (next_chunk_s or 0.0) >= 60.0 * max_minutes
