@@ -18,9 +18,9 @@
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that need no
 # run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0: none, the
 # gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check (FS-DDPG
-# Hopper to 100k steps in float32, then at the default), then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds
-# (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in session 44,
-# BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
+# Hopper to 100k steps in float32 and at the default, side by side), then for the rest of the lease HalfCheetah FS-DDPG
+# on 5 seeds (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in
+# session 44, BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
 # On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
 # protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
 # trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
@@ -126,13 +126,13 @@ if [[ $what == measure ]]; then
   # only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
   # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without (--no-deterministic),
   # the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py);
-  # the one-seed update of the prefetching kernels. (2, 3) issue 7's precision check, whether the GPU default (TF32
+  # the one-seed update of the prefetching kernels. (2) issue 7's precision check, whether the GPU default (TF32
   # tensor cores) trains as well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout,
-  # float32 first (alone it compares with session 37's run, TF32 on an H200), then the default; a step stopped by its
-  # limit resumes from its checkpoint. (4, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in
-  # the GPU default layout, as far as the lease goes (below the measure path); what comes back is finalized in the
-  # session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session 44's
-  # first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
+  # float32 and the default side by side (until session 45 one after the other); a run paused or stopped by its limit
+  # resumes from its checkpoint in the next call. (3, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG,
+  # 5 seeds in the GPU default layout, as far as the lease goes (below the measure path); what comes back is finalized
+  # in the session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session
+  # 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
   # done once its four grids are written (runs/determinism/done; the probes after them are extras); a call stopped
   # part way leaves the grids it wrote on the warm machine and the next runs only the others; after two tries, on
@@ -158,23 +158,42 @@ if [[ $what == measure ]]; then
       python3 experiments/diagnose/kernel_probe.py --kernels $one --scan 5 --repeats 2 --seeds 1"
     exit $?
   fi
+  # both precisions side by side in one call (session 46): their cold compiles (~5 min each, session 45) overlap on
+  # the machine's CPUs, and the card time-slices their chunks (session 10: two processes, each 2.17x slower), so the
+  # pair fits two 480-s calls where one after the other needed four; each run gets under half the card's memory, its
+  # own log (runs/precision/<precision>.log, back in artifacts.tgz; its lines prefixed [precision] in log.txt) and its
+  # exit status in <precision>.rc
+  todo=()
   for precision in float32 default; do
     run=runs/precision/$precision
-    [[ -f $run/final_eval.json || -f $run.failed ]] && continue  # finished, or failed for good (not a time-out)
-    resume=""
-    [[ -f $run/checkpoints/LATEST ]] && resume=--resume
+    [[ -f $run/final_eval.json || -f $run.failed ]] || todo+=("$precision")  # finished, or failed for good
+  done
+  if (( ${#todo[@]} )); then
     (( job > limit - SECONDS - 120 )) && job=$((limit - SECONDS - 120))  # the pause after SIGTERM: below
     (( job < 180 )) && { echo "only $((limit - SECONDS)) s left in this call: no training started" \
       | tee -a "$out/log.txt"; exit 3; }
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh python3 \
-      experiments/train.py --env hopper --algo fsddpg --seeds 5 --bounds models/hopper-ddpg --set envs_per_seed=40 \
-      --set early_steps=10000 --set total_steps=100000 --set "neuron_kernel=$kernel" \
-      --set "matmul_precision=$precision" --out "$run" --no-progress \
-      --max-minutes "$(minutes_for "$job")" $resume
+    mkdir -p runs/precision
+    cmd=""
+    for precision in "${todo[@]}"; do
+      run=runs/precision/$precision
+      rm -f "$run.rc"
+      resume=""
+      [[ -f $run/checkpoints/LATEST ]] && resume=" --resume"
+      cmd+="(XLA_PYTHON_CLIENT_MEM_FRACTION=0.45 python3 experiments/train.py --env hopper --algo fsddpg --seeds 5 \
+--bounds models/hopper-ddpg --set envs_per_seed=40 --set early_steps=10000 --set total_steps=100000 \
+--set neuron_kernel=$kernel --set matmul_precision=$precision --out $run --no-progress \
+--max-minutes $(minutes_for "$job")$resume 2>&1; echo \$? >$run.rc) | tee -a $run.log | sed -u 's/^/[$precision] /' & "
+    done
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c "${cmd}wait"
     rc=$?
-    (( rc == 0 || rc == 124 || rc == 137 )) || { mkdir -p runs/precision && touch "$run.failed"; }
+    for precision in "${todo[@]}"; do
+      # 0 finished, 3 paused at --max-minutes, no status: stopped by the job's limit (resumed next call); anything
+      # else (a NaN, a bad config) failed for good
+      r=$(cat "runs/precision/$precision.rc" 2>/dev/null || echo 124)
+      [[ $r =~ ^(0|3|124|137|143)$ ]] || touch "runs/precision/$precision.failed"
+    done
     exit $rc
-  done
+  fi
 fi
 # what is left of this call for training: the tool's limit, minus what start used, minus 120 s for train.py's pause
 # after the SIGTERM (last chunk, evaluation, checkpoint), the 15-s kill and the packing (session 37: a 215-s job took

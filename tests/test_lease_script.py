@@ -35,12 +35,18 @@ if [[ " $* " == *" experiments/reproduce.sh "* ]]; then
   echo "TRAIN SEED_RUNS=${JSNN_SEED_RUNS:-} RUNS=${JSNN_RUNS:-} JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
   exit 0
 fi
-if [[ " $* " == *" experiments/train.py "* ]]; then  # the precision check: stopped (FAKE_TRAIN_RC) or finished
-  echo "TRAIN JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
-  out=$(sed -E 's/.*--out ([^ ]+).*/\\1/' <<<"$*")
-  mkdir -p "$out/checkpoints" && touch "$out/checkpoints/LATEST"
-  [[ ${FAKE_TRAIN_RC:-0} == 0 ]] && echo "{}" > "$out/final_eval.json"
-  exit "${FAKE_TRAIN_RC:-0}"
+if [[ $1 == bash && $2 == -c && $3 == *" experiments/train.py "* ]]; then  # the precision check's runs, side by side
+  python3() {  # each run finishes, or ends with FAKE_TRAIN_RC (those whose --out ends in FAKE_TRAIN_ONLY, if given)
+    echo "TRAIN JOB=$JSNN_JOB_SECONDS MEM=$XLA_PYTHON_CLIENT_MEM_FRACTION python3 $*" >> "$CALLS"
+    local out rc=0
+    out=$(sed -E 's/.*--out ([^ ]+).*/\\1/' <<<"$*")
+    [[ -z ${FAKE_TRAIN_ONLY:-} || $out == *"$FAKE_TRAIN_ONLY" ]] && rc=${FAKE_TRAIN_RC:-0}
+    mkdir -p "$out/checkpoints" && touch "$out/checkpoints/LATEST"
+    [[ $rc == 0 ]] && echo "{}" > "$out/final_eval.json"
+    return "$rc"
+  }
+  export -f python3
+  exec bash -c "$3"
 fi
 if [[ "$*" == *robustness.py* ]]; then  # the determinism step: its real command, the programs in it stubbed
   echo "MEASURE JOB=$JSNN_JOB_SECONDS $*" >> "$CALLS"
@@ -95,9 +101,18 @@ def lease(tmp_path):
 
 
 def _train_call(lines):
-    train = [x for x in lines if x.startswith("TRAIN ")]
+    train = _train_calls(lines)
     assert len(train) == 1, lines
     return train[0]
+
+
+def _train_calls(lines):
+    return [x for x in lines if x.startswith("TRAIN ")]
+
+
+def _precision_calls(lines):
+    """The precision check's training calls of one continue, by precision."""
+    return {x.split("matmul_precision=")[1].split()[0]: x for x in _train_calls(lines) if "matmul_precision" in x}
 
 
 def test_a_fast_prefetch_kernel_that_passed_the_gate_trains_one_seed_for_good(lease):
@@ -154,13 +169,15 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert "--kernels pallas_prefetch pallas_lean" in measure[0] and "--seeds 1" in measure[0]  # the gate passed
     mags = measure[0].split("--magnitudes ")[1].split()[0]
     assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
-    # continue 2 and 3: the precision check, float32 then the default, 5 seeds to 100k in the shipped layout
-    for precision in ("float32", "default"):
-        r, lines, _ = lease("continue")
-        assert r.returncode == 0, r.stderr
-        train = _train_call(lines)
-        for arg in (f"matmul_precision={precision}", "total_steps=100000", "--seeds 5", "envs_per_seed=40",
-                    "early_steps=10000", "neuron_kernel=pallas ", f"--out runs/precision/{precision} "):
+    # continue 2: the precision check, float32 and the default side by side in one call, each 5 seeds to 100k in the
+    # shipped layout with under half the card's memory
+    r, lines, _ = lease("continue")
+    assert r.returncode == 0, r.stderr
+    runs = _precision_calls(lines)
+    assert sorted(runs) == ["default", "float32"] and len(_train_calls(lines)) == 2
+    for precision, train in runs.items():
+        for arg in ("total_steps=100000", "--seeds 5", "envs_per_seed=40", "early_steps=10000", "MEM=0.45 ",
+                    "neuron_kernel=pallas ", f"--out runs/precision/{precision} ", "--max-minutes "):
             assert arg in train + " ", (arg, train)
         assert "--resume" not in train and 430 <= int(train.split("JOB=")[1].split()[0]) <= 480
     # every later continue: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, for the rest of the lease
@@ -185,14 +202,16 @@ def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     assert [x for x in lines if x.startswith("GRID")] == ["GRID runs/determinism/on2", "GRID runs/determinism/off2"]
     r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="250")  # too little left in the call for a training step
     assert r.returncode == 3 and not lines
-    r, lines, _ = lease("continue", FAKE_TRAIN_RC="124")  # stopped by the job's limit, its checkpoint kept
-    assert r.returncode == 124 and "--resume" not in _train_call(lines)
-    r, lines, _ = lease("continue")
+    r, lines, _ = lease("continue", FAKE_TRAIN_RC="3")  # both paused at --max-minutes, their checkpoints kept
+    assert r.returncode == 0 and sorted(_precision_calls(lines)) == ["default", "float32"]
+    assert not any("--resume" in x for x in _train_calls(lines))
+    r, lines, _ = lease("continue", FAKE_TRAIN_RC="137", FAKE_TRAIN_ONLY="default")  # the default killed
+    runs = _precision_calls(lines)
+    assert sorted(runs) == ["default", "float32"] and all(x.endswith("--resume") for x in runs.values())
+    assert not any("pallas_prefetch" in x for x in runs.values())
+    r, lines, _ = lease("continue")  # the default alone, resumed
     train = _train_call(lines)
-    assert r.returncode == 0 and "matmul_precision=float32" in train and train.endswith("--resume")
-    r, lines, _ = lease("continue")
-    train = _train_call(lines)
-    assert "matmul_precision=default" in train and "--resume" not in train and "pallas_prefetch" not in train
+    assert "matmul_precision=default" in train and train.endswith("--resume")
     r, lines, _ = lease("continue")
     assert "reproduce.sh halfcheetah " in _train_call(lines) and "pallas_prefetch" not in _train_call(lines)
     # a new start on the same machine (its runs/ kept) does not repeat the steps done
@@ -223,7 +242,8 @@ def test_a_fresh_machine_goes_on_with_the_earlier_start_s_choice(lease, tmp_path
     r, lines, choice = lease("continue", JSNN_LEASE_CHOICE="measure pallas_prefetch")
     assert r.returncode == 0, r.stderr
     assert choice == "measure pallas_prefetch"
-    assert "neuron_kernel=pallas_prefetch " in _train_call(lines)  # the earlier gate is trusted
+    runs = _precision_calls(lines)  # the earlier gate is trusted
+    assert len(runs) == 2 and all("neuron_kernel=pallas_prefetch " in x for x in runs.values())
     r, lines, _ = lease("continue", JSNN_DETERMINISM="1")
     assert "--kernels pallas_prefetch pallas_lean" in [x for x in lines if x.startswith("MEASURE ")][0]
     fresh = tmp_path / "fresh"  # another fresh machine: a mistyped choice is refused and leaves nothing behind
@@ -274,13 +294,14 @@ def test_a_failing_determinism_grid_is_tried_twice_then_the_precision_check_runs
         r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
         assert any(x.startswith("MEASURE") for x in lines) and not any(x.startswith("TRAIN") for x in lines)
     r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
-    assert "matmul_precision=float32" in _train_call(lines) and not any(x.startswith("MEASURE") for x in lines)
+    assert "float32" in _precision_calls(lines) and not any(x.startswith("MEASURE") for x in lines)
 
 
 def test_a_precision_run_that_fails_for_good_is_not_retried(lease):
     assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
-    r, lines, _ = lease("continue", FAKE_TRAIN_RC="1")  # e.g. a run stopped by a NaN: not a time-out
-    assert r.returncode == 1 and "matmul_precision=float32" in _train_call(lines)
+    # e.g. the float32 run stopped by a NaN (not a time-out), the default finished
+    r, lines, _ = lease("continue", FAKE_TRAIN_RC="1", FAKE_TRAIN_ONLY="float32")
+    assert sorted(_precision_calls(lines)) == ["default", "float32"]
     assert not any(x.startswith("MEASURE") for x in lines)  # the determinism step only when asked for
-    r, lines, _ = lease("continue")
-    assert "matmul_precision=default" in _train_call(lines)
+    r, lines, _ = lease("continue")  # float32 failed for good, not retried: on to HalfCheetah
+    assert "reproduce.sh halfcheetah " in _train_call(lines)
