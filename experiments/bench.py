@@ -16,8 +16,8 @@ Prints markdown tables (to stdout, and to --out) headed with the card's name and
      (seeds x envs_per_seed, random actions, experiments/bench_envs.py); how far each jsnn figure is from its
      ceiling.
   4. goals, PASS/FAIL: jsnn's 5-seed update >= 20x faster than Norse's eager 1-seed update; jsnn DDPG training
-     >= 10x SB3's env-steps/s; FS-DDPG update (5 seeds) within 3x of its FLOP ceiling (float32; tf32 is shown
-     for speed only, its returns are not checked here).
+     >= 10x SB3's env-steps/s; FS-DDPG update (5 seeds) within 3x of its FLOP ceiling (float32; tf32 beside it,
+     whose returns matched float32's in session 46's precision check, RESULTS.md).
 
     python experiments/bench.py --out bench.md       # GPU: the full run (peers need `pip install -e ".[peers]"`)
     python experiments/bench.py --quick              # CPU smoke run: tiny sizes; missing peers are skipped
@@ -392,7 +392,7 @@ def main(argv=None):
     ap.add_argument("--replay-rows", type=int, default=100_000, help="random transitions in the update benches")
     ap.add_argument("--precisions", nargs="+", default=list(PRECISIONS), choices=PRECISIONS,
                     help="matmul precisions for jsnn's 5-seed update (1 seed: the first)")
-    ap.add_argument("--neuron-kernels", nargs="+", default=["scan", "pallas"],
+    ap.add_argument("--neuron-kernels", nargs="+", default=["scan", "pallas_prefetch"],
                     choices=("scan", "pallas", "pallas_prefetch", "pallas_lean"),
                     help="jsnn.neurons.KERNELS to time the jsnn update with (pallas: fused kernels, GPU)")
     ap.add_argument("--norse-layouts", nargs="+", default=["layer", "step"], choices=["layer", "step"])
@@ -648,7 +648,7 @@ def main(argv=None):
         [f"FS-DDPG update ({args.seeds} seeds) over its float32 FLOP ceiling", f"<= {GOAL_CEILING:.0f}x",
          _fmt(off.get("float32"), ",.1f") + ("x" if off.get("float32") else ""),
          verdict(off.get("float32"), GOAL_CEILING, False)],
-        ["(same, tensorfloat32: speed only, returns not checked)", f"<= {GOAL_CEILING:.0f}x",
+        ["(same, tensorfloat32, which trains as well: RESULTS.md, session 46)", f"<= {GOAL_CEILING:.0f}x",
          _fmt(off.get("tensorfloat32"), ",.1f") + ("x" if off.get("tensorfloat32") else ""),
          verdict(off.get("tensorfloat32"), GOAL_CEILING, False)],
     ]

@@ -8,6 +8,10 @@
 #   bash experiments/core_wheels.sh
 #   JSNN_WHEELS=.whl-core bash experiments/device_job.sh ...      carry [".whl-core", ".xla-cache"]
 #
+# It also links the peers' wheels that .whl-core leaves out (Norse, NIR, NIRTorch, Stable-Baselines3, h5py) into
+# .whl-peers/ (~7 MiB): carry [".whl-core", ".whl-peers"] (~51 MiB with the tracked files) for experiments/bench.py's
+# whole run (experiments/peers/README.md), where .whl/ alone reached the 64-MiB limit.
+#
 # (`import mujoco` does not import mujoco-studio; its renderer's import of PyOpenGL is optional.)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -19,4 +23,10 @@ for f in .whl/*.whl; do
   name=$(basename "$f")
   if [[ ! $name =~ $skip ]]; then ln "$f" ".whl-core/$name" 2>/dev/null || cp "$f" ".whl-core/$name"; fi
 done
-echo ".whl-core: $(ls .whl-core | wc -l) wheels, $(du -sh --apparent-size .whl-core | cut -f1)"
+peers='^(norse|nir|nirtorch|stable_baselines3|h5py)-'
+rm -rf .whl-peers && mkdir .whl-peers
+for f in .whl/*.whl; do
+  name=$(basename "$f")
+  if [[ $name =~ $peers ]]; then ln "$f" ".whl-peers/$name" 2>/dev/null || cp "$f" ".whl-peers/$name"; fi
+done
+for d in .whl-core .whl-peers; do echo "$d: $(ls $d | wc -l) wheels, $(du -sh --apparent-size $d | cut -f1)"; done

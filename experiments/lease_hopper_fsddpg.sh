@@ -184,7 +184,11 @@ if [[ $what == measure ]]; then
 --set neuron_kernel=$kernel --set matmul_precision=$precision --out $run --no-progress \
 --max-minutes $(minutes_for "$job")$resume 2>&1; echo \$? >$run.rc) | tee -a $run.log | sed -u 's/^/[$precision] /' & "
     done
-    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c "${cmd}wait"
+    # timeout's SIGTERM reaches the whole process group: only train.py answers it (its own handler pauses the run);
+    # ignored by the rest (trap), the shell still waits for both pauses and tee / sed keep their output (in session
+    # 46's first call they died with it, and the shell, before the runs)
+    JSNN_TOOL_LIMIT=$((limit - SECONDS)) JSNN_JOB_SECONDS=$job bash experiments/device_job.sh bash -c \
+      "trap '' TERM; ${cmd}wait"
     rc=$?
     for precision in "${todo[@]}"; do
       # 0 finished, 3 paused at --max-minutes, no status: stopped by the job's limit (resumed next call); anything

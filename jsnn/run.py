@@ -207,8 +207,8 @@ def check_minutes(name: str, value: float | None) -> None:
 def time_is_up(elapsed_s: float, max_minutes: float | None, next_chunk_s: float | None) -> bool:
     """Whether a run with `max_minutes` should stop after `elapsed_s` seconds: once they have passed, or where the
     next chunk, expected to take `next_chunk_s` (the fastest chunk of its layout in this process after the first,
-    which includes the compile; None before a second has run), would end past them. A stop then leaves the
-    evaluation and the checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
+    which includes the compile; None before a second has run), would end past them. A stop then leaves its
+    checkpoint inside the limit that a job's timeout sets, rather than one chunk past it."""
     if max_minutes is None:
         return False
     return elapsed_s + (next_chunk_s or 0.0) >= 60.0 * max_minutes
@@ -268,9 +268,10 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
     """Train `config.seeds` seeds of `config.algo` on `config.env`, writing everything into `out_dir`.
 
     Stops cleanly once `max_minutes` have passed, or before a chunk that would end past them (`time_is_up`; checked
-    after every chunk: the snapshots not yet evaluated are evaluated, then a checkpoint is written); `resume=True`
-    continues from the last
-    checkpoint and gives the same numbers as an uninterrupted run on the same kind of machine (elsewhere it says
+    after every chunk and after an evaluation), with a checkpoint; inside an evaluation group the checkpoint keeps
+    the group's snapshots for their evaluation after the resume (session 46: evaluating a part of a group at the
+    stop, with its evaluator compiled for that size, ran a GPU job past its limit). `resume=True` continues from the
+    last checkpoint and gives the same numbers as an uninterrupted run on the same kind of machine (elsewhere it says
     so: `jsnn.provenance`; the run's `numerics` list every stretch of steps trained under other settings).
 
     Metrics, curves and each seed's best model are written after every evaluation group; the full training state
@@ -394,7 +395,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         finished = steps >= config.total_steps
         time_up = time_up_now()
         stopping = not finished and stop_requested is not None and stop_requested()
-        evaluating = len(pending) >= config.eval_group or finished or time_up
+        evaluating = len(pending) >= config.eval_group or finished
         if bar is None and not evaluating:
             group_step = min(steps + (config.eval_group - len(pending)) * config.eval_every, config.total_steps)
             _chunk_line(steps, config.total_steps, sps, time.time() - start, group_step)
@@ -427,14 +428,14 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
                 _log_line(rows, steps, config.total_steps, sps, time.time() - start, split)
             if (time_up or stopping) and not finished:
                 break
-        elif stopping or (checkpoint_minutes and (time.time() - (last_checkpoint or start)) / 60.0
-                          >= checkpoint_minutes):
-            t0 = time.time()  # inside a group that outlasts checkpoint_minutes: save its snapshots with the state
+        elif stopping or time_up or (checkpoint_minutes and (time.time() - (last_checkpoint or start)) / 60.0
+                                     >= checkpoint_minutes):
+            t0 = time.time()  # inside a group (paused, or one that outlasts checkpoint_minutes): its snapshots too
             mid = {**host, "steps": steps, "wall_seconds": wall_at_start + time.time() - start}
             _save_checkpoint(ckpt, steps, host_view(state), best_actor, mid, pending)
             last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
-            if stopping:
+            if stopping or time_up:
                 break
     if bar is not None:
         bar.close()

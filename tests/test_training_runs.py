@@ -208,6 +208,14 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert not paused.finished and paused.steps == 1000 and not (tmp_path / "stopped" / "metrics.csv").exists()
     monkeypatch.setattr(run_lib, "_check_finite", check_finite)
     resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
+    # so does a --max-minutes stop inside a group (0: after the first chunk), evaluating none of it (session 46)
+    timed = tmp_path / "timed"
+    paused = train_run(cfg, timed, progress=False, tensorboard=False, checkpoint_minutes=1e6, max_minutes=0.0)
+    assert not paused.finished and paused.steps == 1000 and not (timed / "metrics.csv").exists()
+    host = json.loads((timed / "checkpoints" / "step_000001000" / "host.json").read_text())
+    assert [e["step"] for e in host["pending"]] == [1000]
+    resumed_timed = train_run(cfg, timed, progress=False, tensorboard=False, resume=True)
+    np.testing.assert_allclose(resumed_timed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
     # a run whose directory is removed and made again while it trains (another run's now) writes nothing there
     replaced = tmp_path / "replaced"
     monkeypatch.setattr(run_lib, "_check_finite", lambda *args: (shutil.rmtree(replaced), replaced.mkdir()))
