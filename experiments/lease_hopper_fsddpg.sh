@@ -18,9 +18,10 @@
 # runs/fsddpg-hopper-seeds, which later calls carry back); else no training this lease but the measurements that need no
 # run (issues 6, 7): the 5-seed probe of pallas, pallas_prefetch and pallas_lean in start (JSNN_PROBE5=0: none, the
 # gated kernel), then each `continue` the next step of the measure path (below): issue 7's precision check (FS-DDPG
-# Hopper to 100k steps in float32 and at the default, side by side), then for the rest of the lease HalfCheetah FS-DDPG
-# on 5 seeds (issue 5). (Until session 44 the steps were issue 6's grids and the short probes: all done on an H100 in
-# session 44, BENCHMARKS.md; session 45's H200 answered the determinism step, now JSNN_DETERMINISM=1.)
+# Hopper to 100k steps in float32 and at the default, side by side; answered on session 46's H200, now
+# JSNN_PRECISION=1), then for the rest of the lease HalfCheetah FS-DDPG on 5 seeds (issue 5). (Until session 44 the
+# steps were issue 6's grids and the short probes: all done on an H100 in session 44, BENCHMARKS.md; session 45's H200
+# answered the determinism step, now JSNN_DETERMINISM=1.)
 # On a machine of 5 or more GPUs (nvidia-h100-x8 / nvidia-h200-x8, when lent) start chooses instead the whole
 # protocol's FS-DDPG Hopper run, 5 seeds x 1M in one run whose seed axis is sharded one seed per GPU, so that it
 # trains at the one-seed speed (~21 min on an H100 at 1.01 ms per update, session 44); `continue` resumes it.
@@ -126,8 +127,9 @@ if [[ $what == measure ]]; then
   # only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
   # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without (--no-deterministic),
   # the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py);
-  # the one-seed update of the prefetching kernels. (2) issue 7's precision check, whether the GPU default (TF32
-  # tensor cores) trains as well as float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout,
+  # the one-seed update of the prefetching kernels. (2, only with JSNN_PRECISION=1: answered on session 46's H200,
+  # TF32 trains as well) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as
+  # float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout,
   # float32 and the default side by side (until session 45 one after the other); a run paused or stopped by its limit
   # resumes from its checkpoint in the next call. (3, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG,
   # 5 seeds in the GPU default layout, as far as the lease goes (below the measure path); what comes back is finalized
@@ -164,7 +166,8 @@ if [[ $what == measure ]]; then
   # own log (runs/precision/<precision>.log, back in artifacts.tgz; its lines prefixed [precision] in log.txt) and its
   # exit status in <precision>.rc
   todo=()
-  for precision in float32 default; do
+  [[ ${JSNN_PRECISION:-0} == 1 ]] && precisions="float32 default" || precisions=""
+  for precision in $precisions; do
     run=runs/precision/$precision
     [[ -f $run/final_eval.json || -f $run.failed ]] || todo+=("$precision")  # finished, or failed for good
   done

@@ -169,9 +169,9 @@ def test_a_slow_one_seed_update_measures_instead_of_training(lease):
     assert "--kernels pallas_prefetch pallas_lean" in measure[0] and "--seeds 1" in measure[0]  # the gate passed
     mags = measure[0].split("--magnitudes ")[1].split()[0]
     assert (REPO / mags).is_file()  # the HalfCheetah magnitudes it reads are in the repository
-    # continue 2: the precision check, float32 and the default side by side in one call, each 5 seeds to 100k in the
-    # shipped layout with under half the card's memory
-    r, lines, _ = lease("continue")
+    # continue 2, asked for: the precision check, float32 and the default side by side in one call, each 5 seeds to
+    # 100k in the shipped layout with under half the card's memory
+    r, lines, _ = lease("continue", JSNN_PRECISION="1")
     assert r.returncode == 0, r.stderr
     runs = _precision_calls(lines)
     assert sorted(runs) == ["default", "float32"] and len(_train_calls(lines)) == 2
@@ -202,14 +202,15 @@ def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     assert [x for x in lines if x.startswith("GRID")] == ["GRID runs/determinism/on2", "GRID runs/determinism/off2"]
     r, lines, _ = lease("continue", JSNN_TOOL_LIMIT="250")  # too little left in the call for a training step
     assert r.returncode == 3 and not lines
-    r, lines, _ = lease("continue", FAKE_TRAIN_RC="3")  # both paused at --max-minutes, their checkpoints kept
+    # both paused at --max-minutes, their checkpoints kept
+    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="3")
     assert r.returncode == 0 and sorted(_precision_calls(lines)) == ["default", "float32"]
     assert not any("--resume" in x for x in _train_calls(lines))
-    r, lines, _ = lease("continue", FAKE_TRAIN_RC="137", FAKE_TRAIN_ONLY="default")  # the default killed
+    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="137", FAKE_TRAIN_ONLY="default")  # killed
     runs = _precision_calls(lines)
     assert sorted(runs) == ["default", "float32"] and all(x.endswith("--resume") for x in runs.values())
     assert not any("pallas_prefetch" in x for x in runs.values())
-    r, lines, _ = lease("continue")  # the default alone, resumed
+    r, lines, _ = lease("continue", JSNN_PRECISION="1")  # the default alone, resumed
     train = _train_call(lines)
     assert "matmul_precision=default" in train and train.endswith("--resume")
     r, lines, _ = lease("continue")
@@ -239,7 +240,7 @@ def test_continue_needs_a_start_on_this_machine_and_time_left(lease):
 
 
 def test_a_fresh_machine_goes_on_with_the_earlier_start_s_choice(lease, tmp_path):
-    r, lines, choice = lease("continue", JSNN_LEASE_CHOICE="measure pallas_prefetch")
+    r, lines, choice = lease("continue", JSNN_PRECISION="1", JSNN_LEASE_CHOICE="measure pallas_prefetch")
     assert r.returncode == 0, r.stderr
     assert choice == "measure pallas_prefetch"
     runs = _precision_calls(lines)  # the earlier gate is trusted
@@ -293,14 +294,16 @@ def test_a_failing_determinism_grid_is_tried_twice_then_the_precision_check_runs
     for _ in range(2):  # one grid fails: the step is not done (no marker), tried again
         r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
         assert any(x.startswith("MEASURE") for x in lines) and not any(x.startswith("TRAIN") for x in lines)
-    r, lines, _ = lease("continue", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
+    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_GRID_FAIL="off1", JSNN_DETERMINISM="1")
     assert "float32" in _precision_calls(lines) and not any(x.startswith("MEASURE") for x in lines)
 
 
 def test_a_precision_run_that_fails_for_good_is_not_retried(lease):
     assert lease("start", FAKE_MS1="1.15 1.00")[2] == "measure pallas_prefetch"
+    r, lines, _ = lease("continue")  # not asked for (answered in session 46): straight to HalfCheetah
+    assert "reproduce.sh halfcheetah " in _train_call(lines) and not _precision_calls(lines)
     # e.g. the float32 run stopped by a NaN (not a time-out), the default finished
-    r, lines, _ = lease("continue", FAKE_TRAIN_RC="1", FAKE_TRAIN_ONLY="float32")
+    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="1", FAKE_TRAIN_ONLY="float32")
     assert sorted(_precision_calls(lines)) == ["default", "float32"]
     assert not any(x.startswith("MEASURE") for x in lines)  # the determinism step only when asked for
     r, lines, _ = lease("continue")  # float32 failed for good, not retried: on to HalfCheetah
