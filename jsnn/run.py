@@ -269,8 +269,9 @@ def train_run(config: TrainConfig, out_dir: str | pathlib.Path, *, bounds: tuple
 
     Stops cleanly once `max_minutes` have passed, or before a chunk that would end past them (`time_is_up`; checked
     after every chunk and after an evaluation), with a checkpoint; inside an evaluation group the checkpoint keeps
-    the group's snapshots for their evaluation after the resume (session 46: evaluating a part of a group at the
-    stop, with its evaluator compiled for that size, ran a GPU job past its limit). `resume=True` continues from the
+    the group's snapshots for their evaluation after the resume, and only then are they evaluated for the metrics
+    and best models a lost machine leaves (`_salvage_evaluation`; session 46: evaluated before the checkpoint, with
+    an evaluator compiled for that size, they ran a GPU job past its limit). `resume=True` continues from the
     last checkpoint and gives the same numbers as an uninterrupted run on the same kind of machine (elsewhere it says
     so: `jsnn.provenance`; the run's `numerics` list every stretch of steps trained under other settings).
 
@@ -435,6 +436,8 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             _save_checkpoint(ckpt, steps, host_view(state), best_actor, mid, pending)
             last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
+            if time_up:  # checkpointed: what follows may run past the limit, and a kill there loses nothing
+                _salvage_evaluation(out, config, evaluate, eval_root, pending, mid, best_actor, sps, start, split)
             if stopping or time_up:
                 break
     if bar is not None:
@@ -507,6 +510,23 @@ def _pending_from_host(entries: list[dict[str, Any]], actors) -> list[tuple[int,
     return [(e["step"], jax.tree.map(lambda x, g=g: x[g], actors),
              {k: np.asarray(v, np.float32) for k, v in e["metrics"].items()}, e["sps"])
             for g, e in enumerate(entries)]
+
+
+def _salvage_evaluation(out, config, evaluate, eval_root, pending, host, best_actor, sps, start, split) -> None:
+    """At a `max_minutes` stop inside a group, after its checkpoint: the group's snapshots so far evaluated into
+    metrics.csv, best/ and progress.json, for a machine that may not come back (finalize_run reads them), but not
+    into the checkpoint: a resumed run evaluates the whole group as the uninterrupted run does and rewrites them."""
+    t0 = time.time()
+    host = json.loads(json.dumps(host))  # the checkpoint's copy stays as it was saved
+    rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
+    host["rows"].extend(rows)
+    host["wall_seconds"] += time.time() - t0
+    _write_best_models(out, best_actor, config.seeds)
+    _write_progress(out, config, host)
+    _write_metrics(out, host["rows"])
+    _plot_learning_curve(out, host["rows"], config)
+    split["evaluation"] += time.time() - t0
+    _log_line(rows, host["steps"], config.total_steps, sps, time.time() - start, split)
 
 
 def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):

@@ -208,14 +208,19 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert not paused.finished and paused.steps == 1000 and not (tmp_path / "stopped" / "metrics.csv").exists()
     monkeypatch.setattr(run_lib, "_check_finite", check_finite)
     resumed = train_run(cfg, tmp_path / "stopped", progress=False, tensorboard=False, resume=True)
-    # so does a --max-minutes stop inside a group (0: after the first chunk), evaluating none of it (session 46)
+    # so does a --max-minutes stop inside a group (0: after the first chunk); only after that checkpoint is the part
+    # of the group evaluated, into metrics.csv and best/ (what a lost machine leaves), not into the checkpoint
     timed = tmp_path / "timed"
     paused = train_run(cfg, timed, progress=False, tensorboard=False, checkpoint_minutes=1e6, max_minutes=0.0)
-    assert not paused.finished and paused.steps == 1000 and not (timed / "metrics.csv").exists()
+    assert not paused.finished and paused.steps == 1000
     host = json.loads((timed / "checkpoints" / "step_000001000" / "host.json").read_text())
-    assert [e["step"] for e in host["pending"]] == [1000]
+    assert [e["step"] for e in host["pending"]] == [1000] and host["rows"] == []
+    (salvaged,) = list(csv.DictReader((timed / "metrics.csv").open()))
+    assert float(salvaged["eval_return_mean"]) == pytest.approx(float(rows_full[0]["eval_return_mean"]), rel=1e-5)
+    assert (timed / "best" / "seed_0").is_dir()
     resumed_timed = train_run(cfg, timed, progress=False, tensorboard=False, resume=True)
     np.testing.assert_allclose(resumed_timed.final_eval["returns"], full.final_eval["returns"], rtol=1e-5)
+    assert len(list(csv.DictReader((timed / "metrics.csv").open()))) == len(rows_full)  # rewritten whole
     # a run whose directory is removed and made again while it trains (another run's now) writes nothing there
     replaced = tmp_path / "replaced"
     monkeypatch.setattr(run_lib, "_check_finite", lambda *args: (shutil.rmtree(replaced), replaced.mkdir()))
