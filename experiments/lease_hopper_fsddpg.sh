@@ -196,8 +196,13 @@ if [[ $what == measure ]]; then
     for precision in "${todo[@]}"; do
       # 0 finished, 3 paused at --max-minutes, no status: stopped by the job's limit (resumed next call); anything
       # else (a NaN, a bad config) failed for good
-      r=$(cat "runs/precision/$precision.rc" 2>/dev/null || echo 124)
-      [[ $r =~ ^(0|3|124|137|143)$ ]] || touch "runs/precision/$precision.failed"
+      r=$(cat "runs/precision/$precision.rc" 2>/dev/null)
+      [[ -z $r ]] && r=124  # no status (or killed while writing it)
+      if [[ ! $r =~ ^(0|3|124|137|143)$ ]]; then
+        touch "runs/precision/$precision.failed"
+        echo "precision run $precision failed (exit $r): not retried" | tee -a "$out/log.txt"
+        (( rc == 0 )) && rc=1  # the shell's `wait` returns 0 whatever its runs did
+      fi
     done
     exit $rc
   fi

@@ -436,7 +436,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             _save_checkpoint(ckpt, steps, host_view(state), best_actor, mid, pending)
             last_checkpoint = time.time()
             split["checkpoints+logs"] += time.time() - t0
-            if time_up:  # checkpointed: what follows may run past the limit, and a kill there loses nothing
+            if time_up and not stopping:  # checkpointed: what follows may run past the limit, a kill loses nothing
                 _salvage_evaluation(out, config, evaluate, eval_root, pending, mid, best_actor, sps, start, split)
             if stopping or time_up:
                 break
@@ -518,7 +518,12 @@ def _salvage_evaluation(out, config, evaluate, eval_root, pending, host, best_ac
     into the checkpoint: a resumed run evaluates the whole group as the uninterrupted run does and rewrites them."""
     t0 = time.time()
     host = json.loads(json.dumps(host))  # the checkpoint's copy stays as it was saved
-    rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
+    try:
+        rows, best_actor = _evaluate_group(config, evaluate, eval_root, pending, host, best_actor)
+    except Exception as e:  # (out of memory, say) the pause stands: its checkpoint is written
+        print(f"the evaluation of the snapshots so far failed ({type(e).__name__}: {e}); they are evaluated after the"
+              " resume", flush=True)
+        return
     host["rows"].extend(rows)
     host["wall_seconds"] += time.time() - t0
     _write_best_models(out, best_actor, config.seeds)

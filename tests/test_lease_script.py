@@ -43,6 +43,7 @@ if [[ $1 == bash && $2 == -c && $3 == *" experiments/train.py "* ]]; then  # the
     [[ -z ${FAKE_TRAIN_ONLY:-} || $out == *"$FAKE_TRAIN_ONLY" ]] && rc=${FAKE_TRAIN_RC:-0}
     mkdir -p "$out/checkpoints" && touch "$out/checkpoints/LATEST"
     [[ $rc == 0 ]] && echo "{}" > "$out/final_eval.json"
+    [[ $rc == kill ]] && kill -KILL "$BASHPID"  # killed with its subshell: no exit status written
     return "$rc"
   }
   export -f python3
@@ -206,7 +207,7 @@ def test_stopped_steps_are_run_again_with_the_gated_kernel(lease):
     r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="3")
     assert r.returncode == 0 and sorted(_precision_calls(lines)) == ["default", "float32"]
     assert not any("--resume" in x for x in _train_calls(lines))
-    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="137", FAKE_TRAIN_ONLY="default")  # killed
+    r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="kill", FAKE_TRAIN_ONLY="default")  # killed
     runs = _precision_calls(lines)
     assert sorted(runs) == ["default", "float32"] and all(x.endswith("--resume") for x in runs.values())
     assert not any("pallas_prefetch" in x for x in runs.values())
@@ -304,7 +305,7 @@ def test_a_precision_run_that_fails_for_good_is_not_retried(lease):
     assert "reproduce.sh halfcheetah " in _train_call(lines) and not _precision_calls(lines)
     # e.g. the float32 run stopped by a NaN (not a time-out), the default finished
     r, lines, _ = lease("continue", JSNN_PRECISION="1", FAKE_TRAIN_RC="1", FAKE_TRAIN_ONLY="float32")
-    assert sorted(_precision_calls(lines)) == ["default", "float32"]
+    assert r.returncode == 1 and sorted(_precision_calls(lines)) == ["default", "float32"]
     assert not any(x.startswith("MEASURE") for x in lines)  # the determinism step only when asked for
-    r, lines, _ = lease("continue")  # float32 failed for good, not retried: on to HalfCheetah
-    assert "reproduce.sh halfcheetah " in _train_call(lines)
+    r, lines, _ = lease("continue", JSNN_PRECISION="1")  # float32 failed for good, not retried: on to HalfCheetah
+    assert "reproduce.sh halfcheetah " in _train_call(lines) and not _precision_calls(lines)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import shutil
 from types import SimpleNamespace
@@ -215,6 +216,7 @@ def test_a_run_killed_inside_a_group_resumes_from_its_last_chunk(tmp_path, monke
     assert not paused.finished and paused.steps == 1000
     host = json.loads((timed / "checkpoints" / "step_000001000" / "host.json").read_text())
     assert [e["step"] for e in host["pending"]] == [1000] and host["rows"] == []
+    assert host["best_step"] == [0] and host["best_return"] == [-math.inf]  # nothing evaluated into it
     (salvaged,) = list(csv.DictReader((timed / "metrics.csv").open()))
     assert float(salvaged["eval_return_mean"]) == pytest.approx(float(rows_full[0]["eval_return_mean"]), rel=1e-5)
     assert (timed / "best" / "seed_0").is_dir()
