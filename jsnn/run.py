@@ -410,10 +410,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
             host["steps"] = steps
             host["wall_seconds"] = wall_at_start + time.time() - start
             time_up = time_up or time_up_now()  # the evaluation took its time too: stop now, not a chunk later
-            _write_best_models(out, best_actor, config.seeds)
-            _write_progress(out, config, host)
-            _write_metrics(out, host["rows"])
-            _plot_learning_curve(out, host["rows"], config)
+            _write_evaluated(out, config, host, best_actor)
             if writer is not None:
                 _tensorboard_rows(writer, rows)
             due = (not checkpoint_minutes or last_checkpoint is None
@@ -526,12 +523,17 @@ def _salvage_evaluation(out, config, evaluate, eval_root, pending, host, best_ac
         return
     host["rows"].extend(rows)
     host["wall_seconds"] += time.time() - t0
+    _write_evaluated(out, config, host, best_actor)
+    split["evaluation"] += time.time() - t0
+    _log_line(rows, host["steps"], config.total_steps, sps, time.time() - start, split)
+
+
+def _write_evaluated(out: pathlib.Path, config: TrainConfig, host: dict[str, Any], best_actor) -> None:
+    """What an evaluation leaves beside the checkpoints: best/, progress.json, metrics.csv, learning_curve.png."""
     _write_best_models(out, best_actor, config.seeds)
     _write_progress(out, config, host)
     _write_metrics(out, host["rows"])
     _plot_learning_curve(out, host["rows"], config)
-    split["evaluation"] += time.time() - t0
-    _log_line(rows, host["steps"], config.total_steps, sps, time.time() - start, split)
 
 
 def _evaluate_group(config, evaluate, eval_root, pending, host, best_actor):
