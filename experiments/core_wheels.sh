@@ -16,17 +16,13 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [[ -d .whl ]] || { echo "no .whl/: run bash ../shared/device/wheels.sh first" >&2; exit 1; }
-skip='^(mujoco_studio|mujoco_studio_wasm|pyopengl|websockets|h5py|norse|nir|nirtorch|stable_baselines3)-'
+peers='^(h5py|norse|nir|nirtorch|stable_baselines3)-'  # the peers' stack: .whl-peers
+viewer='^(mujoco_studio|mujoco_studio_wasm|pyopengl|websockets)-'  # MuJoCo's viewer: neither folder
 shopt -s nocasematch  # wheel names as saved: PyOpenGL-... in older pip downloads
-rm -rf .whl-core && mkdir .whl-core
+rm -rf .whl-core .whl-peers && mkdir .whl-core .whl-peers
 for f in .whl/*.whl; do
   name=$(basename "$f")
-  if [[ ! $name =~ $skip ]]; then ln "$f" ".whl-core/$name" 2>/dev/null || cp "$f" ".whl-core/$name"; fi
-done
-peers='^(norse|nir|nirtorch|stable_baselines3|h5py)-'
-rm -rf .whl-peers && mkdir .whl-peers
-for f in .whl/*.whl; do
-  name=$(basename "$f")
-  if [[ $name =~ $peers ]]; then ln "$f" ".whl-peers/$name" 2>/dev/null || cp "$f" ".whl-peers/$name"; fi
+  if [[ $name =~ $viewer ]]; then continue; elif [[ $name =~ $peers ]]; then d=.whl-peers; else d=.whl-core; fi
+  ln "$f" "$d/$name" 2>/dev/null || cp "$f" "$d/$name"
 done
 for d in .whl-core .whl-peers; do echo "$d: $(ls $d | wc -l) wheels, $(du -sh --apparent-size $d | cut -f1)"; done

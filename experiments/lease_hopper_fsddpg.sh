@@ -127,14 +127,14 @@ if [[ $what == measure ]]; then
   # only with JSNN_DETERMINISM=1: answered on session 45's H200, robustness.py's default since) whether XLA's
   # deterministic GPU ops make a HalfCheetah grid repeat itself, twice with them and twice without (--no-deterministic),
   # the compilation cache off; the scatter-adds in the GPU's programs of the robots' steps (diagnose/scatter_adds.py);
-  # the one-seed update of the prefetching kernels. (2, only with JSNN_PRECISION=1: answered on session 46's H200,
-  # TF32 trains as well) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as
-  # float32: FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout,
-  # float32 and the default side by side (until session 45 one after the other); a run paused or stopped by its limit
-  # resumes from its checkpoint in the next call. (3, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG,
-  # 5 seeds in the GPU default layout, as far as the lease goes (below the measure path); what comes back is finalized
-  # in the session's checkout (train.py --finalize, as session 37's Hopper run was). (The 14 robustness grids, session
-  # 44's first `continue`, all ran on an H100: docs/gpu-runs/session44-h100/.)
+  # the one-seed update of the prefetching kernels. (2, only with JSNN_PRECISION=1: answered on session 46's H200, TF32
+  # trains as well) issue 7's precision check, whether the GPU default (TF32 tensor cores) trains as well as float32:
+  # FS-DDPG on Hopper, 5 seeds to 100k steps in the shipped run's layout, float32 and the default side by side (until
+  # session 45 one after the other); a run paused or stopped by its limit resumes from its checkpoint in the next call.
+  # (3, every later continue) issue 5's weakest cell: HalfCheetah FS-DDPG, 5 seeds in the GPU default layout, as far as
+  # the lease goes (below the measure path); what comes back is finalized in the session's checkout (train.py
+  # --finalize, as session 37's Hopper run was). (The 14 robustness grids, session 44's first `continue`, all ran on an
+  # H100: docs/gpu-runs/session44-h100/.)
   job=${JSNN_JOB_SECONDS:-480}
   # done once its four grids are written (runs/determinism/done; the probes after them are extras); a call stopped
   # part way leaves the grids it wrote on the warm machine and the next runs only the others; after two tries, on
