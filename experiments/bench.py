@@ -332,17 +332,23 @@ class Report:
         print(line, flush=True)
         self.save()  # as it goes: a run stopped at its time limit keeps what it measured
 
-    def table(self, header: list[str], rows: list[list[Any]]):
-        self("| " + " | ".join(header) + " |")
-        self("|" + "---|" * len(header))
-        for row in rows:
-            self("| " + " | ".join(str(c) for c in row) + " |")
-        self()
+    @staticmethod
+    def _table_lines(header: list[str], rows: list[list[Any]]) -> list[str]:
+        return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+                + ["| " + " | ".join(str(c) for c in row) + " |" for row in rows] + [""])
 
-    def save(self):
+    def table(self, header: list[str], rows: list[list[Any]]):
+        for line in self._table_lines(header, rows):
+            self(line)
+
+    def draft(self, header: list[str], rows: list[list[Any]], heading: list[str] = ()):
+        """Saves the table so far below the finished lines (a run stopped mid-part keeps its rows); not printed."""
+        self.save(list(heading) + self._table_lines(header, rows) + ["(table unfinished: the part was still running)"])
+
+    def save(self, pending: list[str] | None = None):
         if self.out:
             pathlib.Path(self.out).parent.mkdir(parents=True, exist_ok=True)
-            pathlib.Path(self.out).write_text("\n".join(self.lines) + "\n")
+            pathlib.Path(self.out).write_text("\n".join(self.lines + (pending or [])) + "\n")
 
 
 class Clock:
@@ -473,6 +479,8 @@ def main(argv=None):
         f"critic {ucfg.critic_state_hidden}+{ACT} -> {list(ucfg.critic_hidden[1:])}, Hopper sizes)")
     rep()
     rows = []
+    update_header = ["implementation", "matmul precision", "seeds", "ms per update (all seeds)", "device / note",
+                     "compile or first call s"]
     norse = {}
     if norse_mod is None:
         rows.append(["Norse (PyTorch)", "-", "1", "-", norse_skip, "-"])
@@ -491,6 +499,7 @@ def main(argv=None):
             else:
                 rows.append([label, "fp32 (torch default)", "1", _fmt(r["ms"]), r["device"],
                              _fmt(r["compile_s"], ".1f")])
+            rep.draft(update_header, rows)
     clock.lap("norse")
     eager = [r for (lay, m), r in norse.items() if m is None and r is not None]
     results["norse_eager_ms"] = min(r["ms"] for r in eager) if eager else None
@@ -512,9 +521,9 @@ def main(argv=None):
             else:
                 rows.append([label, prec, seeds, _fmt(r["ms"]), f"{jax.default_backend()}" +
                              ("" if r["finite"] else " (NaN loss)"), _fmt(r["compile_s"], ".1f")])
+            rep.draft(update_header, rows)
     clock.lap("update")
-    rep.table(["implementation", "matmul precision", "seeds", "ms per update (all seeds)", "device / note",
-               "compile or first call s"], rows)
+    rep.table(update_header, rows)
     fp = args.precisions[0]
     fastest = lambda seeds, p: min((r["ms"] for (s, q, _), r in jsnn_upd.items() if (s, q) == (seeds, p) and r),
                                    default=None)  # over the neuron kernels
@@ -529,6 +538,11 @@ def main(argv=None):
 
     # ---- 2. training
     rows = []
+    train_heading = [f"## 2. Training env-steps/s (jsnn: {args.seeds} seeds vmapped, one update per env step after "
+                     f"learning starts; protocol = {PROTOCOL_SEEDS} seeds x {PROTOCOL_STEPS:,} steps x "
+                     f"{PROTOCOL_ROBOTS} robots, per agent)", ""]
+    train_header = ["system", "seeds", "env-steps/s (all seeds)", "env-steps/s per seed", "ms per update (all seeds)",
+                    "projected protocol, this agent (h)"]
     train = {}
     sb3 = None
     protocol_steps = PROTOCOL_SEEDS * PROTOCOL_STEPS * PROTOCOL_ROBOTS  # env steps of one agent
@@ -550,6 +564,7 @@ def main(argv=None):
                 rows.append(["study FS-DDPG, estimate: SB3 collection + Norse eager update per step (lower bound "
                              "on time)", "1", _fmt(est, ",.0f"), _fmt(est, ",.0f"), "-",
                              _fmt(_hours(protocol_steps, est), ",.1f")])
+    rep.draft(train_header, rows, train_heading)
     clock.lap("sb3")
     if "train" in skip:
         rows.append(["jsnn DDPG / FS-DDPG training", args.seeds, "skipped (--skip)", "-", "-", "-"])
@@ -567,12 +582,11 @@ def main(argv=None):
                 rows.append([label, args.seeds, _fmt(r["sps_all"], ",.0f"), _fmt(r["sps"], ",.0f"),
                              _fmt(r["ms_per_update"], ".3f"),
                              _fmt(_hours(protocol_steps, r["sps_all"]), ",.2f")])
+            rep.draft(train_header, rows, train_heading)
     clock.lap("train")
-    rep(f"## 2. Training env-steps/s (jsnn: {args.seeds} seeds vmapped, one update per env step after learning "
-        f"starts; protocol = {PROTOCOL_SEEDS} seeds x {PROTOCOL_STEPS:,} steps x {PROTOCOL_ROBOTS} robots, per agent)")
-    rep()
-    rep.table(["system", "seeds", "env-steps/s (all seeds)", "env-steps/s per seed", "ms per update (all seeds)",
-               "projected protocol, this agent (h)"], rows)
+    for line in train_heading:
+        rep(line)
+    rep.table(train_header, rows)
     study_h = [_hours(protocol_steps, sb3["sps"]) if sb3 else None, _hours(protocol_steps, results.get("study_fsddpg_sps"))]
     jsnn_h = [_hours(protocol_steps, (train.get(a) or {}).get("sps_all")) for a in ("ddpg", "fsddpg")]
     if all(h is not None for h in study_h + jsnn_h):

@@ -103,6 +103,21 @@ def test_quick_sb3_peer(quick_output):
     assert _is_number(row[2]), row
 
 
+def test_report_keeps_an_unfinished_table(tmp_path):
+    """A run stopped mid-part (the GPU command's time limit) keeps the rows measured so far in --out: a draft
+    table sits below the finished lines, marked unfinished, and the finished table replaces it."""
+    bench = load_script("experiments/bench.py")
+    out = tmp_path / "bench.md"
+    rep = bench.Report(str(out))
+    rep("# title")
+    rep.draft(["a", "b"], [[1, 2]], heading=["## part", ""])
+    assert out.read_text().splitlines() == ["# title", "## part", "", "| a | b |", "|---|---|", "| 1 | 2 |", "",
+                                            "(table unfinished: the part was still running)"]
+    rep.table(["a", "b"], [[1, 2], [3, 4]])
+    assert out.read_text().splitlines() == ["# title", "| a | b |", "|---|---|", "| 1 | 2 |", "| 3 | 4 |", ""]
+    assert rep.lines == out.read_text().splitlines()  # the draft was never printed nor kept
+
+
 def test_flop_formula_by_hand():
     bench = load_script("experiments/bench.py")
     # Hopper, SPEC sizes, by hand: M = 100 * 30 rows; actor layers 22x256, 256x256, 256x3 (sum 71,936); critic
