@@ -321,7 +321,7 @@ def _ratio(a, b):
 
 
 class Report:
-    """Collects markdown lines, prints them as they come, writes them to --out at the end."""
+    """Collects markdown lines, prints them as they come and rewrites --out with each (drafts included)."""
 
     def __init__(self, out: str | None):
         self.lines: list[str] = []
