@@ -14,6 +14,8 @@ import sys
 
 import pytest
 
+from scripts import path_with_this_python
+
 REPO = pathlib.Path(__file__).resolve().parent.parent
 
 # answers the gate and the probes from the environment (FAKE_*) and logs each call; anything else is real Python
@@ -79,11 +81,8 @@ def lease(tmp_path):
     (fake_bin / "python3").write_text(FAKE_PYTHON)
     (fake_bin / "python3").chmod(0o755)
     # the script's own `python3 -c` runs before device_job: a real Python first on PATH
-    real_bin = tmp_path / "real"
-    real_bin.mkdir()
-    (real_bin / "python3").symlink_to(sys.executable)
     calls = tmp_path / "calls.txt"
-    base = {"PATH": f"{real_bin}:{os.environ['PATH']}", "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
+    base = {"PATH": path_with_this_python(tmp_path), "FAKE_BIN": str(fake_bin), "REAL_PYTHON": sys.executable,
             "CALLS": str(calls), "OUT": str(tmp_path / "out"), "JSNN_LEASE_STATE": str(tmp_path / "state"),
             "FAKE_GATE": "9 passed, 17 deselected, 92 warnings in 40.1s", "FAKE_MS1": "1.15 0.50",
             "FAKE_MS5": "1.70 1.50", "FAKE_FINITE": "True", "JSNN_GPUS": "1"}

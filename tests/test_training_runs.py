@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scripts import load_script
+from scripts import load_script, path_with_this_python
 
 from jsnn import config as config_lib
 from jsnn.evaluate import summarise_bounds
@@ -509,7 +509,8 @@ def test_reproduce_script_agent_by_agent(tmp_path):
     root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
-           "JSNN_MIN_START_MINUTES": "0", "JSNN_SHIPPED_MODELS": str(tmp_path / "no-shipped-models")}
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_SHIPPED_MODELS": str(tmp_path / "no-shipped-models"),
+           "PATH": path_with_this_python(tmp_path)}
 
     def reproduce(algos):
         return subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "--", "--seeds", "2", "--steps", "2000",
@@ -545,7 +546,8 @@ def test_reproduce_script_seed_by_seed(tmp_path, parallel):
     root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
-           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2", "JSNN_PARALLEL": parallel}
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2", "JSNN_PARALLEL": parallel,
+           "PATH": path_with_this_python(tmp_path)}
     done = subprocess.run(["bash", "experiments/reproduce.sh", "inverted_pendulum", "--", "--steps", "2000", *tiny],
                           cwd=root, env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
