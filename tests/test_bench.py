@@ -25,6 +25,7 @@ def _run_quick(tmp_path, *extra) -> tuple[str, str]:
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "## 4. Goals" in out.read_text()  # --out holds the tables too
+    assert "table unfinished" not in out.read_text()  # each part's draft table was replaced by the finished one
     return proc.stdout, proc.stderr
 
 
