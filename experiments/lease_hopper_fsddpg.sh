@@ -7,7 +7,10 @@
 #   JSNN_WHEELS=.whl-core JSNN_JOB_SECONDS=480 bash experiments/lease_hopper_fsddpg.sh continue
 #
 # (A machine taken back mid-call leaves a fresh one that ran no start: `JSNN_LEASE_CHOICE="measure pallas_prefetch"
-# ... continue` goes on with the earlier start's choice, its log's "choice:", and skips the gate it passed.)
+# ... continue` goes on with the earlier start's choice, its log's "choice:", and skips the gate it passed.
+# The same from a one-card lease's first call, JSNN_LEASE_CHOICE="full pallas_prefetch", trains the 5-seed Hopper run
+# on that card as far as the lease goes, its best models back with every call (the prefetching kernel passed the gate
+# on the H100s of sessions 42-44 and the H200 of session 45, and trained in sessions 45-46).)
 #
 # start: (1) the prefetching kernel's tests compiled on the card (the gate) and kernel_probe.py's update time of pallas
 # and pallas_prefetch for one seed; the faster kernel that passed the gate is kept. (2) If that one-seed update takes at

@@ -282,6 +282,18 @@ def test_five_or_more_gpus_train_the_whole_5_seed_run_sharded(lease):
     assert lease("start", JSNN_GPUS="4")[2] == "seed pallas_prefetch"  # 4 GPUs: 2 seeds on some, as one GPU does
 
 
+def test_one_card_can_take_the_5_seed_run_as_far_as_its_lease_goes(lease):
+    """A one-card lease after issue 7's benchmark (session 48): the 5-seed Hopper run, without start's probes."""
+    r, lines, choice = lease("continue", JSNN_LEASE_CHOICE="full pallas_prefetch")
+    assert r.returncode == 0, r.stderr
+    assert choice == "full pallas_prefetch"
+    train = _train_call(lines)
+    assert "SEED_RUNS= " in train and "reproduce.sh hopper " in train and "neuron_kernel=pallas_prefetch" in train
+    assert not any("kernel_probe" in x or "pytest" in x for x in lines)
+    r, lines, _ = lease("continue")  # the next call on the warm machine resumes it
+    assert r.returncode == 0 and "reproduce.sh hopper " in _train_call(lines)
+
+
 def test_pallas_lean_is_kept_where_the_5_seed_probe_has_it_fastest(lease):
     assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 2.01 1.90")[2] == "measure pallas_lean"
     assert lease("start", FAKE_MS1="1.15 1.00", FAKE_MS5="2.27 1.65 1.85")[2] == "measure pallas_prefetch"
