@@ -112,12 +112,13 @@ valid_choice() { [[ $1 =~ ^(measure|seed|full)$ && $2 =~ ^pallas(_prefetch|_lean
 if [[ ! -f $choice && -n ${JSNN_LEASE_CHOICE:-} ]]; then
   # a fresh machine after the lease's last one was taken back mid-call (session 45): go on with what that machine's
   # start chose (its log line "choice: ..."), instead of spending start's ~80 s again; its gate passed if the choice
-  # names a prefetching kernel (start keeps pallas where the gate failed)
+  # names a prefetching kernel (start keeps pallas where the gate failed); or a one-card lease's first call that goes
+  # straight to the 5-seed run ("full", session 48), trusting earlier leases' gates
   read -r what kernel <<<"$JSNN_LEASE_CHOICE"
   valid_choice "$what" "${kernel:-}" || { echo "bad JSNN_LEASE_CHOICE '$JSNN_LEASE_CHOICE': want measure|seed|full \
 and a pallas kernel" >&2; exit 2; }
   echo "$what $kernel" >"$choice"
-  gate_note="passed on an earlier machine of this lease (JSNN_LEASE_CHOICE=$JSNN_LEASE_CHOICE)"
+  gate_note="passed on an earlier machine (JSNN_LEASE_CHOICE=$JSNN_LEASE_CHOICE)"
   [[ $kernel == pallas ]] && gate_note="1 failed or not run (JSNN_LEASE_CHOICE names pallas)"
   echo "$gate_note" >"$state/jsnn-gate.txt"
 fi
