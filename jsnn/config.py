@@ -225,8 +225,9 @@ def validate(cfg: TrainConfig) -> None:
          "must be >= 1 or null")
     need(cfg.eval_every % cfg.envs_per_seed == 0, "eval_every", f"must be a multiple of envs_per_seed={cfg.envs_per_seed}")
     need(cfg.total_steps % cfg.eval_every == 0, "total_steps", f"must be a multiple of eval_every={cfg.eval_every}")
-    need(cfg.learning_starts % cfg.envs_per_seed == 0, "learning_starts",
-         f"must be a multiple of envs_per_seed={cfg.envs_per_seed}")
+    if not (cfg.early_steps and cfg.learning_starts <= cfg.early_steps):  # else only the early layout meets it
+        need(cfg.learning_starts % cfg.envs_per_seed == 0, "learning_starts",
+             f"must be a multiple of envs_per_seed={cfg.envs_per_seed} (or within an early phase, early_steps)")
     need(cfg.early_steps >= 0, "early_steps", "must be >= 0 (0 = no early phase)")
     need(cfg.early_envs_per_seed >= 1, "early_envs_per_seed", "must be >= 1")
     if cfg.early_steps:

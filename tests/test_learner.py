@@ -194,10 +194,20 @@ def test_presets_hold_spec_table():
     (["early_steps=1000000"], "early_steps"),  # no main phase left
     (["early_steps=10000", "early_envs_per_seed=3"], "early_envs_per_seed"),
     (["early_steps=-10000"], "early_steps"),
+    (["envs_per_seed=80"], "learning_starts"),  # 1000 is not a multiple of 80 and no early phase covers it
 ])
 def test_bad_config_names_the_field(override, field):
     with pytest.raises(ConfigError, match=field):
         config_lib.load("fsddpg", "hopper", overrides=override)
+
+
+def test_an_early_phase_that_covers_learning_starts_lifts_its_alignment_to_the_main_layout():
+    """learning_starts (1000) falls in the early phase's layout (8 envs), so the main layout's 80 envs per seed
+    need not divide it: the main phase starts at early_steps, past it."""
+    cfg = config_lib.load("ddpg", "hopper", overrides=["envs_per_seed=80", "early_steps=10000"])
+    assert cfg.layout_at(0).envs_per_seed == 8 and cfg.layout_at(10000).envs_per_seed == 80
+    with pytest.raises(ConfigError, match="early_envs_per_seed"):  # the early layout still has to divide it
+        config_lib.load("ddpg", "hopper", overrides=["envs_per_seed=80", "early_steps=10000", "early_envs_per_seed=16"])
 
 
 def test_matmul_precision_reaches_the_traced_dots():
