@@ -40,7 +40,8 @@ class TrainConfig:
     each vector step (default None = envs_per_seed, which keeps the study's one update per environment step).
     An early phase (`early_steps` > 0) runs the first `early_steps` steps per seed with `early_envs_per_seed`
     environments and one update per environment step, then switches to envs_per_seed (`early_config`):
-    many environments per seed from the start pin some DDPG actors (RESULTS.md, "Seed collapse").
+    many environments per seed from the start pin some DDPG actors (RESULTS.md, "Seed collapse"). A layout must
+    divide `learning_starts` only if it reaches it: with learning_starts <= early_steps, only the early one.
     """
 
     env: str = "hopper"
