@@ -411,3 +411,23 @@ def test_a_seed_s_evaluation_starts_do_not_depend_on_the_other_seeds():
     np.testing.assert_array_equal(keys[1:], np.asarray(evaluate_cli.episode_keys(0, (1,), 15)))
     assert len({tuple(k) for k in keys.reshape(-1, 2)}) == 30
     assert not np.array_equal(keys, np.asarray(evaluate_cli.episode_keys(1, (0, 1), 15)))  # --seed matters
+
+
+def test_action_sensitivity_counts_live_states_and_scales_with_the_noise(ddpg_models, fsddpg_models):
+    """experiments/diagnose/action_sensitivity.py's measure on stated states: no noise changes no action (either
+    agent); the hand-set controller tanh(K . obs) moves at every draw, by sqrt(c)-proportional steps while the noise
+    is small (E20: std sqrt(c * M_i); the same keys draw the same z); dead states are not perturbed."""
+    sens = load_script("experiments/diagnose/action_sensitivity.py")
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(BOUNDS[0], BOUNDS[1], (2, 30, OBS)).astype(np.float32) * 0.1
+    alive = np.ones((2, 30), np.float32)
+    alive[1, 20:] = 0.0  # seed 1 fell at step 20
+    mags = [1.0] * OBS
+    for models in (ddpg_models, fsddpg_models):
+        quiet = sens.action_changes(models, obs, alive, [1, 2], 0.0, mags, every=5, draws=3, seed=0)
+        assert [x.size for x in quiet] == [6 * 3, 4 * 3]  # live states 0, 5, ..., 25 and 0, 5, 10, 15
+        assert sens.summarise(np.concatenate(quiet))["unchanged"] == 1.0
+    small, four = (sens.action_changes(ddpg_models, obs, alive, [1, 2], c, mags, every=5, draws=3, seed=0)[0]
+                   for c in (1e-8, 4e-8))
+    assert np.all(small > 0) and sens.summarise(small)["unchanged"] == 0.0
+    np.testing.assert_allclose(four / small, 2.0, rtol=0.05)
