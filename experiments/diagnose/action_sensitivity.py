@@ -9,7 +9,7 @@ perturbed --draws times with E20's noise on --indices (variance c * M_i; `envs.n
 action's change max_j |a_j(s~) - a_j(s)| is tabulated per model and c: the fraction of draws that leave the action
 exactly unchanged, its median, 99th percentile and mean. A policy continuous in its input (DDPG's MLP) moves a
 little at every draw; a spiking one (E11-E13) moves only when the noise changes a spike, and then by a step. CPU is
-fine (about a minute per model).
+fine (57 s for the two shipped Hopper sets at one c, session 50).
 """
 
 from __future__ import annotations
@@ -55,12 +55,12 @@ def action_changes(models, obs, alive, indices, c: float, magnitudes, every: int
     out = []
     for s in range(models.num_seeds):
         live = np.asarray(obs[s])[np.asarray(alive[s]) > 0][::every]
-        params = models.actor_params_of(s)
+        act = models.policy(s)  # jitted; clean and noisy batches share one shape, so one compile
         keys = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(seed), s), draws)
         seen = jax.vmap(lambda k: apply_sensor_noise(k, jnp.asarray(live), noise, magnitudes))(keys)  # [K, P, d]
         # the clean actions in the noisy batch's shape: a batch of another size may round differently (last bits)
-        clean = models.act(params, jnp.tile(jnp.asarray(live), (draws, 1)))
-        noisy = models.act(params, seen.reshape(-1, models.obs_size))
+        clean = act(jnp.tile(jnp.asarray(live), (draws, 1)))
+        noisy = act(seen.reshape(-1, models.obs_size))
         out.append(np.asarray(jnp.max(jnp.abs(noisy - clean), axis=-1)))
     return out
 
