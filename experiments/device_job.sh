@@ -36,7 +36,11 @@ export PYTHONPATH=$site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/r
 export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in artifacts.tgz; copy them to models/
 out=${OUT:-/tmp/device-out}
 mkdir -p runs/xla-cache "$out"
-if [[ -d .xla-cache ]]; then cp -rn .xla-cache/. runs/xla-cache/; fi
+# every carried cache folder seeds it: .xla-cache, and .xla-cache-<name> ones kept apart by what their programs run
+# (.xla-cache-grids: the robustness grids; .xla-cache-hc: HalfCheetah FS-DDPG), so a carry names only those it needs
+for seed_dir in .xla-cache .xla-cache-*; do
+  if [[ -d $seed_dir ]]; then cp -rn "$seed_dir"/. runs/xla-cache/; fi
+done
 # the cache's entries before the command: the ones not to bring back (unless an earlier device_job of the same tool
 # call wrote them: $OUT starts empty at each call, and $OUT/.xla-cache-new lists what this call's jobs wrote)
 cache_entries() { (cd runs/xla-cache && find . -type f | LC_ALL=C sort); }

@@ -24,6 +24,8 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
     (root / ".xla-cache").mkdir()
     (root / ".xla-cache" / "carried-entry").write_text("compiled elsewhere")  # carried in: not sent back
+    (root / ".xla-cache-hc" / "sub").mkdir(parents=True)  # a second carried folder seeds the cache too
+    (root / ".xla-cache-hc" / "sub" / "carried-hc").write_text("compiled elsewhere")
     site = tmp_path / "site"
     site.mkdir()
     (site / ".from.whl").touch()  # the wheels are installed on this "machine"
@@ -41,6 +43,8 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     tgz = job("mkdir -p runs/xla-cache/sub runs/metrics && echo a > runs/xla-cache/new-1 && "
               "echo b > runs/xla-cache/sub/new-2 && echo 1 > runs/metrics/m.csv")
     assert _names(tgz) == {"new-1", "sub/new-2"}
+    seeded = {p.relative_to(root / "runs" / "xla-cache").as_posix() for p in (root / "runs" / "xla-cache").rglob("*")}
+    assert {"carried-entry", "sub/carried-hc"} <= seeded
     assert "metrics/m.csv" in {n.removeprefix("runs/") for n in _names(out / "artifacts.tgz")}
     # a later call on the same warm machine returns only what it wrote itself
     assert _names(job("echo c > runs/xla-cache/new-3")) == {"new-3"}
