@@ -182,13 +182,16 @@ class MjxEnv(Env):
         data = self._data_template.replace(qpos=qpos, qvel=qvel)
         with self._trace_context():
             data = mjx.forward(m, data)
-        obs = self.spec.obs_fn(data).astype(jnp.float32)
+        return self._start(data)
+
+    def _start(self, data) -> State:
+        """The State of an episode's first observation at ``data``: no reward, no termination."""
         zero = jnp.zeros((), jnp.float32)
-        x = self._x(data)
         metrics = {"reward_forward": zero, "reward_ctrl": zero, "reward_healthy": zero,
-                   "x_position": x, "x_velocity": zero}
+                   "x_position": self._x(data), "x_velocity": zero}
         info = {"nonfinite_action": zero, "nonfinite_state": zero}
-        return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
+        return State(pipeline_state=data, obs=self.spec.obs_fn(data).astype(jnp.float32), reward=zero, done=zero,
+                     metrics=metrics, info=info)
 
     def sample_initial_state(self, key: jax.Array):
         """(qpos, qvel) of a random start: Gymnasium's ``reset_model`` noise (SPEC section 5)."""
@@ -208,6 +211,21 @@ class MjxEnv(Env):
         """A random start with Gymnasium v4's reset noise (SPEC section 5)."""
         qpos, qvel = self.sample_initial_state(rng)
         return self.reset_to(qpos, qvel, model)
+
+    def reset_for_step(self, rng: jax.Array, model: Optional[mjx.Model] = None) -> State:
+        """:meth:`reset`'s start as the next :meth:`step` sees it, for automatic resets.
+
+        Where the robot's observation and x come from qpos and qvel alone (``spec.obs_from_state``) the
+        start skips ``mj_forward``: the next step's first forward recomputes every derived quantity from
+        qpos, qvel and the blank data's warm start (forward does not write ``qacc_warmstart``), so the
+        trajectory is the same bit for bit, but ``pipeline_state``'s derived fields (xpos, contacts, ...)
+        are the blank data's until that step. Saves one forward per control step in training (a fifth of
+        HalfCheetah's physics: 5 Euler substeps). Other robots: :meth:`reset`.
+        """
+        if not self.spec.obs_from_state:
+            return self.reset(rng, model)
+        qpos, qvel = self.sample_initial_state(rng)
+        return self._start(self._data_template.replace(qpos=qpos, qvel=qvel))
 
     # ---------------------------------------------------------------- step
     def _x(self, data) -> jax.Array:

@@ -128,6 +128,11 @@ class RobotSpec:
     ``trace_context``: None, or a zero-argument context manager factory entered while the robot's MJX
     physics (``reset_to``'s forward, ``step``'s substeps) is traced; Ant uses it for CPU MuJoCo's
     plane-capsule contact frames (:mod:`envs.contact`).
+
+    ``obs_from_state``: ``obs_fn`` and ``x_fn`` read only ``qpos`` and ``qvel``, so a start needs no
+    ``mj_forward`` before the next step (whose first forward recomputes every derived quantity from
+    qpos, qvel and the blank data's warm start): :meth:`envs.core.MjxEnv.reset_for_step` then skips it.
+    False for Ant, whose x is the torso's ``xpos``.
     """
 
     name: str
@@ -147,6 +152,7 @@ class RobotSpec:
     description: str = ""
     default_solver_iterations: Optional[int] = None
     trace_context: Optional[Callable[[], ContextManager]] = None
+    obs_from_state: bool = False
 
 
 ROBOTS: Dict[str, RobotSpec] = {
@@ -156,6 +162,7 @@ ROBOTS: Dict[str, RobotSpec] = {
         forward_reward_weight=1.0, ctrl_cost_weight=1e-3, healthy_reward=1.0,
         qpos_noise_scale=5e-3, qvel_noise_scale=5e-3, qvel_noise="uniform",
         description="4 x 0.002 s (RK4); obs qpos[1:] (5) + clip(qvel,-10,10) (6) = 11",
+        obs_from_state=True,
     ),
     "halfcheetah": RobotSpec(
         name="halfcheetah", gym_id="HalfCheetah-v4", xml_file="half_cheetah.xml", frame_skip=5,
@@ -163,6 +170,7 @@ ROBOTS: Dict[str, RobotSpec] = {
         forward_reward_weight=1.0, ctrl_cost_weight=0.1, healthy_reward=0.0,
         qpos_noise_scale=0.1, qvel_noise_scale=0.1, qvel_noise="normal",
         description="5 x 0.01 s (Euler); obs qpos[1:] (8) + qvel (9) = 17; never terminates",
+        obs_from_state=True,
     ),
     "walker2d": RobotSpec(
         name="walker2d", gym_id="Walker2d-v4", xml_file="walker2d.xml", frame_skip=4,
@@ -170,6 +178,7 @@ ROBOTS: Dict[str, RobotSpec] = {
         forward_reward_weight=1.0, ctrl_cost_weight=1e-3, healthy_reward=1.0,
         qpos_noise_scale=5e-3, qvel_noise_scale=5e-3, qvel_noise="uniform",
         description="4 x 0.002 s (RK4); obs qpos[1:] (8) + clip(qvel,-10,10) (9) = 17",
+        obs_from_state=True,
     ),
     "ant": RobotSpec(
         name="ant", gym_id="Ant-v4", xml_file="ant.xml", frame_skip=5,
@@ -187,6 +196,7 @@ ROBOTS: Dict[str, RobotSpec] = {
         forward_reward_weight=0.0, ctrl_cost_weight=0.0, healthy_reward=1.0,
         qpos_noise_scale=0.01, qvel_noise_scale=0.01, qvel_noise="uniform", torso_body="pole",
         description="2 x 0.02 s (RK4); obs qpos (2) + qvel (2) = 4; reward 1 per step; ctrl in [-3, 3]",
+        obs_from_state=True,
     ),
 }
 

@@ -153,7 +153,7 @@ class BatchedEnv:
         truncated = (ep_length >= self.episode_length) & ~terminated
         episode_done = terminated | truncated
 
-        fresh = self.env.reset(reset_key, model)
+        fresh = getattr(self.env, "reset_for_step", self.env.reset)(reset_key, model)
         pick = lambda new, old: jnp.where(episode_done, new, old)
         pipeline_state = jax.tree.map(pick, fresh.pipeline_state, nstate.pipeline_state)
         info = dict(nstate.info)

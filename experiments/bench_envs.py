@@ -13,6 +13,11 @@ compile, so the default table's 16 programs would otherwise spend ~8 minutes com
     python experiments/bench_envs.py --quick               # CPU smoke run
     python experiments/bench_envs.py --batches 1 1024 --robots hopper --steps 200
     python experiments/bench_envs.py --solver-iterations 4 8   # training's cap next to the robustness grids'
+    python experiments/bench_envs.py --reset-forward --no-variants   # automatic resets with mj_forward, side by side
+
+``--reset-forward`` adds a column: the same rollout with an ``mj_forward`` at every automatic reset, as
+``BatchedEnv`` ran until session 51 (:meth:`envs.core.MjxEnv.reset_for_step` skips it where the observation
+comes from qpos and qvel alone), each pair timed one after the other in one process.
 """
 
 from __future__ import annotations
@@ -49,6 +54,19 @@ class Program:
         self.compile_s = time.perf_counter() - t0
         self.state = self.reset(jax.random.PRNGKey(0))
         return self
+
+
+class _ForwardedStarts:
+    """``env`` whose automatic resets run ``mj_forward`` (``reset_for_step`` is ``reset``): the old path."""
+
+    def __init__(self, env):
+        self._env = env
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def reset_for_step(self, rng, model=None):
+        return self._env.reset(rng, model)
 
 
 def lower_mjx(env, batch, steps, model=None) -> Program:
@@ -123,6 +141,10 @@ def main(argv=None):
                         help="programs compiled at once (default: the CPU count, at most 16)")
     parser.add_argument("--solver-iterations", nargs="+", type=int, default=[envs.DEFAULT_SOLVER_ITERATIONS],
                         help="MuJoCo solver iteration caps, one set of rows each (default: training's)")
+    parser.add_argument("--reset-forward", action="store_true",
+                        help="also time each batch with mj_forward at every automatic reset (the old path)")
+    parser.add_argument("--repeats", type=int, default=5,
+                        help="with --reset-forward: timed calls of each of the pair, alternately (medians)")
     parser.add_argument("--quick", action="store_true", help="CPU smoke run: small batches and steps")
     args = parser.parse_args(argv)
     for name, quick, full in (("batches", [16], [1, 16, 1024, 4096, 16384]), ("steps", 20, 1000), ("variants", 4, 64),
@@ -131,9 +153,9 @@ def main(argv=None):
             setattr(args, name, quick if args.quick else full)
     bad = [b for b in args.batches if b < 1] + ([args.variants] if args.variants < 1 else [])
     bad += [c for c in args.solver_iterations if c < 1]
-    if bad or args.steps < 1 or args.compile_threads < 1 or args.gym_steps < 1:
-        parser.error("--batches, --steps, --variants, --solver-iterations, --gym-steps and --compile-threads must be "
-                     "positive integers")
+    if bad or args.steps < 1 or args.compile_threads < 1 or args.gym_steps < 1 or args.repeats < 1:
+        parser.error("--batches, --steps, --variants, --solver-iterations, --gym-steps, --compile-threads and "
+                     "--repeats must be positive integers")
     for name in args.robots:
         try:
             envs.get_spec(name)
@@ -147,7 +169,7 @@ def main(argv=None):
     robots = {(name, cap): envs.make(name, solver_iterations=cap) for cap in args.solver_iterations
               for name in args.robots}
     label = {key: key[0] if len(args.solver_iterations) == 1 else f"{key[0]}, solver {key[1]}" for key in robots}
-    programs = {}  # (robot, batch, with physics variants) -> Program
+    programs = {}  # (robot, batch, True: physics variants / False: plain / "reset forward": the old resets) -> Program
     limits = {key: envs.applicable_batch_limit(env) or float("inf") for key, env in robots.items()}
     t0 = time.perf_counter()
     for key, env in robots.items():
@@ -156,6 +178,8 @@ def main(argv=None):
             if b > limits[key]:
                 continue  # would deadlock the CPU backend (envs/cpu_batch.py): reported in the table
             programs[key, b, False] = lower_mjx(env, b, args.steps)
+            if args.reset_forward:
+                programs[key, b, "reset forward"] = lower_mjx(_ForwardedStarts(env), b, args.steps)
             if model is not None and b % args.variants == 0:
                 programs[key, b, True] = lower_mjx(env, b, args.steps, model)
     t1 = time.perf_counter()
@@ -164,8 +188,9 @@ def main(argv=None):
     print(f"{len(programs)} programs traced in {t1 - t0:.1f} s, compiled in {time.perf_counter() - t1:.1f} s "
           f"({args.compile_threads} at a time; compile s below: each program's own, overlapping)\n")
 
-    print("| robot | batch | env-steps/s | with %d physics variants | compile s |" % args.variants)
-    print("|---|---:|---:|---:|---:|")
+    extra = " with reset forward | ratio |" if args.reset_forward else ""
+    print(f"| robot | batch | env-steps/s | with {args.variants} physics variants | compile s |{extra}")
+    print("|---|---:|---:|---:|---:|" + ("---:|---:|" if args.reset_forward else ""))
     for key, env in robots.items():
         for b in args.batches:
             if (key, b, False) not in programs:
@@ -178,7 +203,14 @@ def main(argv=None):
                 var = "-"
             else:
                 var = f"(batch < {args.variants})" if b < args.variants else "(not a multiple)"
-            print(f"| {label[key]} | {b} | {time_mjx(plain):,.0f} | {var} | {plain.compile_s:.1f} |", flush=True)
+            sps = time_mjx(plain)
+            row = f"| {label[key]} | {b} | {sps:,.0f} | {var} | {plain.compile_s:.1f} |"
+            if args.reset_forward:  # the pair alternately, --repeats times each: medians and their ratio
+                pairs = [(time_mjx(programs[key, b, "reset forward"]), time_mjx(plain)) for _ in range(args.repeats)]
+                old_sps, sps = np.median(pairs, axis=0)
+                row = f"| {label[key]} | {b} | {sps:,.0f} | {var} | {plain.compile_s:.1f} |"
+                row += f" {old_sps:,.0f} | {sps / old_sps:.2f} |"
+            print(row, flush=True)
         if key[1] == args.solver_iterations[-1]:
             gsps = bench_gymnasium(env.spec.gym_id, args.gym_steps)
             print(f"| {key[0]} (Gymnasium CPU, 1 env) | 1 | {gsps:,.0f} | - | - |", flush=True)

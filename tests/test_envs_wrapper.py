@@ -159,3 +159,36 @@ def test_reset_noise_statistics(name):
     else:
         np.testing.assert_allclose(dv.std(0), 0.1, rtol=0.05)
         assert np.abs(dv).max() > 0.3  # Gaussian tails, not uniform
+
+
+
+@pytest.mark.parametrize("name", ["hopper", "halfcheetah"])
+def test_start_without_forward_keeps_the_trajectory_bit_for_bit(name):
+    # reset_for_step (BatchedEnv's automatic reset) skips the start's mj_forward, as obs and x come from
+    # qpos/qvel: the next step's forward recomputes everything, so two steps from either start are equal
+    env = envs.make(name)
+    assert env.spec.obs_from_state
+
+    def two_steps(key, actions):
+        out = []
+        for start in (env.reset_for_step, env.reset):
+            s0 = start(key)
+            s1 = env.step(s0, actions[0])
+            s2 = env.step(s1, actions[1])
+            out.append([(s.obs, s.reward, s.done, s.metrics["x_position"], s.pipeline_state.qpos,
+                         s.pipeline_state.qvel, s.pipeline_state.qacc_warmstart) for s in (s0, s1, s2)])
+        return out
+
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (3, 2, env.action_size), minval=-1.0, maxval=1.0)
+    lazy, full = jax.tree.map(np.asarray, jax.jit(jax.vmap(two_steps))(keys, actions))
+    for a, b in zip(jax.tree.leaves(lazy), jax.tree.leaves(full)):
+        np.testing.assert_array_equal(a, b)
+    assert np.abs(lazy[2][4] - lazy[0][4]).max() > 1e-4  # the two steps moved the robot (qpos)
+
+
+def test_start_keeps_mj_forward_where_x_needs_kinematics():
+    env = envs.make("ant")
+    assert not env.spec.obs_from_state  # x is the torso's xpos
+    env.reset = lambda rng, model=None: "forwarded start"
+    assert env.reset_for_step(jax.random.PRNGKey(0)) == "forwarded start"
