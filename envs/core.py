@@ -186,12 +186,13 @@ class MjxEnv(Env):
 
     def _start(self, data) -> State:
         """The State of an episode's first observation at ``data``: no reward, no termination."""
+        obs = self.spec.obs_fn(data).astype(jnp.float32)  # (this order of operations: reset's programs as before)
         zero = jnp.zeros((), jnp.float32)
+        x = self._x(data)
         metrics = {"reward_forward": zero, "reward_ctrl": zero, "reward_healthy": zero,
-                   "x_position": self._x(data), "x_velocity": zero}
+                   "x_position": x, "x_velocity": zero}
         info = {"nonfinite_action": zero, "nonfinite_state": zero}
-        return State(pipeline_state=data, obs=self.spec.obs_fn(data).astype(jnp.float32), reward=zero, done=zero,
-                     metrics=metrics, info=info)
+        return State(pipeline_state=data, obs=obs, reward=zero, done=zero, metrics=metrics, info=info)
 
     def sample_initial_state(self, key: jax.Array):
         """(qpos, qvel) of a random start: Gymnasium's ``reset_model`` noise (SPEC section 5)."""
