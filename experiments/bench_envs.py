@@ -203,14 +203,13 @@ def main(argv=None):
                 var = "-"
             else:
                 var = f"(batch < {args.variants})" if b < args.variants else "(not a multiple)"
-            sps = time_mjx(plain)
-            row = f"| {label[key]} | {b} | {sps:,.0f} | {var} | {plain.compile_s:.1f} |"
             if args.reset_forward:  # the pair alternately, --repeats times each: medians and their ratio
                 pairs = [(time_mjx(programs[key, b, "reset forward"]), time_mjx(plain)) for _ in range(args.repeats)]
                 old_sps, sps = np.median(pairs, axis=0)
-                row = f"| {label[key]} | {b} | {sps:,.0f} | {var} | {plain.compile_s:.1f} |"
-                row += f" {old_sps:,.0f} | {sps / old_sps:.2f} |"
-            print(row, flush=True)
+                cells = f" {old_sps:,.0f} | {sps / old_sps:.2f} |"
+            else:
+                sps, cells = time_mjx(plain), ""
+            print(f"| {label[key]} | {b} | {sps:,.0f} | {var} | {plain.compile_s:.1f} |{cells}", flush=True)
         if key[1] == args.solver_iterations[-1]:
             gsps = bench_gymnasium(env.spec.gym_id, args.gym_steps)
             print(f"| {key[0]} (Gymnasium CPU, 1 env) | 1 | {gsps:,.0f} | - | - |", flush=True)
