@@ -153,6 +153,7 @@ class BatchedEnv:
         truncated = (ep_length >= self.episode_length) & ~terminated
         episode_done = terminated | truncated
 
+        # MjxEnv.reset_for_step (no mj_forward where it is not needed); an env with reset alone (a toy) resets
         fresh = getattr(self.env, "reset_for_step", self.env.reset)(reset_key, model)
         pick = lambda new, old: jnp.where(episode_done, new, old)
         pipeline_state = jax.tree.map(pick, fresh.pipeline_state, nstate.pipeline_state)

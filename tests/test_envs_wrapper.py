@@ -161,7 +161,6 @@ def test_reset_noise_statistics(name):
         assert np.abs(dv).max() > 0.3  # Gaussian tails, not uniform
 
 
-
 @pytest.mark.parametrize("name", ["hopper", "halfcheetah"])
 def test_start_without_forward_keeps_the_trajectory_bit_for_bit(name):
     # reset_for_step (BatchedEnv's automatic reset) skips the start's mj_forward, as obs and x come from
