@@ -37,7 +37,8 @@ export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in a
 out=${OUT:-/tmp/device-out}
 mkdir -p runs/xla-cache "$out"
 # every carried cache folder seeds it: .xla-cache, and .xla-cache-<name> ones kept apart by what their programs run
-# (.xla-cache-grids: the robustness grids; .xla-cache-hc: HalfCheetah FS-DDPG), so a carry names only those it needs
+# (.xla-cache-grids: the robustness grids; .xla-cache-hc: HalfCheetah FS-DDPG; .xla-cache-h200: Hopper DDPG and
+# FS-DDPG's bench programs as an H200 compiled them), so a carry names only those it needs
 for seed_dir in .xla-cache .xla-cache-*; do
   if [[ -d $seed_dir ]]; then cp -rn "$seed_dir"/. runs/xla-cache/; fi
 done

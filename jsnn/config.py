@@ -11,6 +11,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
 import typing
 from typing import Any, Mapping
 
@@ -93,6 +94,10 @@ class TrainConfig:
     # layer's input (True) or XLA adds them first in a pass of its own (False); the same numbers (BENCHMARKS.md,
     # session 55: for measuring the two side by side)
     kernel_sums_parts: bool = True
+    # XLA compile options of the training chunk's program, "name=value" pairs separated by commas (jax.jit's
+    # compiler_options; `compiler_options()`), e.g. "xla_gpu_experimental_force_split_k=1"; "" = XLA's defaults.
+    # GPU options are ignored on CPUs; an option this XLA does not know fails before training (train.make_train)
+    xla_options: str = ""
     # how an update's network passes run: "sequential" (td_target, critic_loss, actor_loss one after another) or
     # "paired" (independent passes batched in pairs, losses.paired_gradients; same numbers to float rounding);
     # the keys of losses.GRADIENTS
@@ -132,6 +137,10 @@ class TrainConfig:
         environment's defaults)."""
         caps = {"solver_iterations": self.solver_iterations, "ls_iterations": self.ls_iterations}
         return {k: v for k, v in caps.items() if v is not None}
+
+    def compiler_options(self) -> dict[str, int | float | bool | str]:
+        """`xla_options` as jax.jit's compiler_options: each value an int, float, bool (true/false) or string."""
+        return parse_xla_options(self.xla_options)
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
@@ -196,6 +205,30 @@ def _coerce_scalar(name: str, typ: type, value: Any) -> Any:
     raise AssertionError(f"unhandled config type {typ} for {name}")
 
 
+def parse_xla_options(text: str) -> dict[str, int | float | bool | str]:
+    """"name=value,name=value" -> {name: value}; ConfigError (field xla_options) for a malformed pair."""
+    options: dict[str, int | float | bool | str] = {}
+    for pair in (p.strip() for p in text.split(",")):
+        if not pair:
+            continue
+        name, sep, raw = (part.strip() for part in pair.partition("="))
+        if not sep or not re.fullmatch(r"xla_[a-z0-9_]+", name) or not raw:
+            raise ConfigError(f"config field 'xla_options': {pair!r} is not name=value with an XLA option name "
+                              "(xla_...)")
+        value: int | float | bool | str = raw
+        if raw.lower() in ("true", "false"):
+            value = raw.lower() == "true"
+        else:
+            for typ in (int, float):
+                try:
+                    value = typ(raw)
+                    break
+                except ValueError:
+                    pass
+        options[name] = value
+    return options
+
+
 def validate(cfg: TrainConfig) -> None:
     """Raise ConfigError naming the first impossible field."""
     for name in _FIELDS:
@@ -252,6 +285,7 @@ def validate(cfg: TrainConfig) -> None:
 
     need(cfg.surrogate in SURROGATES, "surrogate", f"must be one of {sorted(SURROGATES)}")
     need(cfg.neuron_kernel in KERNELS, "neuron_kernel", f"must be one of {list(KERNELS)}")
+    parse_xla_options(cfg.xla_options)
     need(cfg.update_schedule in GRADIENTS, "update_schedule", f"must be one of {list(GRADIENTS)}")
 
 

@@ -39,7 +39,7 @@ from jsnn.train import make_train, with_matmul_precision
 
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
 # numbers to float rounding): seeds trained on different machines (GPU, CPU) that differ only in these still merge
-EXECUTION_FIELDS = ("eval_group", "neuron_kernel", "kernel_sums_parts")
+EXECUTION_FIELDS = ("eval_group", "neuron_kernel", "kernel_sums_parts", "xla_options")
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 LOCK_FILE = ".train.lock"  # held (flock) by the one process training in a run directory; holds its pid
 # everything a training run writes besides config.json and its lock (removed when --force restarts a directory)

@@ -22,7 +22,7 @@ from jax.sharding import PartitionSpec as P
 
 from jsnn import losses
 from jsnn.agents import Agent
-from jsnn.config import TrainConfig
+from jsnn.config import ConfigError, TrainConfig
 from jsnn.exploration import NoiseParams, noise_init, noise_reset, noise_sample
 from jsnn.replay import ReplayBuffer, Transition, replay_add, replay_init, replay_sample
 
@@ -240,12 +240,13 @@ class Trainer:
             return jax.vmap(lambda s: self.chunk(s, n, start_steps))(state)
 
         fn = with_matmul_precision(chunk, self.config.matmul_precision)
+        jit_kwargs = dict(static_argnums=(1,), donate_argnums=(0,),
+                          compiler_options=self.config.compiler_options() or None)  # config.xla_options
         if self.mesh is not None:  # every device runs the vmapped chunk on its block of seeds
             from jsnn.sharding import AXIS, shard_jit
 
-            return shard_jit(fn, self.mesh, in_specs=(P(AXIS),), out_specs=(P(AXIS), P(AXIS)),
-                             static_argnums=(1,), donate_argnums=(0,))
-        return jax.jit(fn, static_argnums=(1,), donate_argnums=(0,))
+            return shard_jit(fn, self.mesh, in_specs=(P(AXIS),), out_specs=(P(AXIS), P(AXIS)), **jit_kwargs)
+        return jax.jit(fn, **jit_kwargs)
 
 
 def matmul_precision(precision: str | None):
@@ -269,6 +270,19 @@ def with_matmul_precision(fn: Callable, precision: str | None) -> Callable:
     return wrapped
 
 
+def check_compiler_options(config: TrainConfig) -> None:
+    """ConfigError naming `xla_options` if this XLA does not know one of its options (found by compiling a
+    trivial program with them: milliseconds, where the training chunk's compile would fail after minutes)."""
+    options = config.compiler_options()
+    if not options:
+        return
+    try:
+        jax.jit(lambda: jnp.zeros(()), compiler_options=options).lower().compile()
+    except Exception as e:  # jax.errors.JaxRuntimeError: "No such compile option: ..." or a bad value
+        raise ConfigError(f"config field 'xla_options': this XLA refuses {config.xla_options!r}: "
+                          f"{str(e).splitlines()[0]}") from None
+
+
 def make_noise_params(config: TrainConfig) -> NoiseParams:
     return NoiseParams(sigma=config.noise_sigma, theta=config.noise_theta, mu=config.noise_mu, dt=config.noise_dt,
                        kind=config.noise)
@@ -279,5 +293,6 @@ def make_train(config: TrainConfig, env, agent: Agent, mesh=None) -> Trainer:
     `mesh` (jsnn.sharding.data_mesh) the seed axis is sharded over its devices."""
     if getattr(env, "num_envs", config.envs_per_seed) != config.envs_per_seed:
         raise ValueError(f"env has {env.num_envs} environments but config.envs_per_seed={config.envs_per_seed}")
+    check_compiler_options(config)
     optimizer = losses.torch_rmsprop(config.learning_rate, config.rmsprop_decay, config.rmsprop_eps)
     return Trainer(config, env, agent, optimizer, make_noise_params(config), mesh)

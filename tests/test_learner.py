@@ -195,6 +195,8 @@ def test_presets_hold_spec_table():
     (["early_steps=10000", "early_envs_per_seed=3"], "early_envs_per_seed"),
     (["early_steps=-10000"], "early_steps"),
     (["envs_per_seed=80"], "learning_starts"),  # 1000 is not a multiple of 80 and no early phase covers it
+    (["xla_options=force_split_k=1"], "xla_options"),  # not an XLA option's name
+    (["xla_options=xla_gpu_experimental_force_split_k"], "xla_options"),  # no value
 ])
 def test_bad_config_names_the_field(override, field):
     with pytest.raises(ConfigError, match=field):
@@ -455,6 +457,26 @@ def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_st
     update_conds = [e for e in conds if any(x.primitive.name == "scan" and x.params["length"] == cfg.updates_per_step
                                              for b in e.params["branches"] for x in _eqns(b.jaxpr))]
     assert len(update_conds) == 1, f"{len(conds)} conds, {len(update_conds)} around the updates"
+
+
+def test_xla_options_reach_the_chunk_program_and_unknown_ones_fail_before_it(monkeypatch):
+    """config.xla_options are the training chunk's jax.jit compiler_options, typed; an option this XLA does not
+    know, or a value of the wrong type, stops make_train with a ConfigError naming the field."""
+    from jsnn.train import make_train
+
+    cfg = _tiny_config("ddpg", xla_options="xla_gpu_experimental_force_split_k=1, xla_gpu_dot_merger_threshold_mb=0")
+    assert cfg.compiler_options() == {"xla_gpu_experimental_force_split_k": 1, "xla_gpu_dot_merger_threshold_mb": 0}
+    assert _tiny_config("ddpg").compiler_options() == {}
+    trainer = make_train(cfg, _LinearEnv(1), make_agent(cfg, 1))
+    seen = []
+    jit = jax.jit
+    monkeypatch.setattr(jax, "jit", lambda fn, **kw: seen.append(kw) or jit(fn, **kw))
+    trainer.chunk_seeds  # builds the jitted chunk (no trace, no compile)
+    assert seen and seen[-1]["compiler_options"] == cfg.compiler_options()
+    monkeypatch.setattr(jax, "jit", jit)
+    for bad in ("xla_gpu_no_such_option=1", "xla_gpu_experimental_force_split_k=two"):
+        with pytest.raises(ConfigError, match="xla_options"):
+            make_train(cfg.replace(xla_options=bad), _LinearEnv(1), make_agent(cfg, 1))
 
 
 def test_learning_draws_no_key_of_the_next_vector_step(monkeypatch):
