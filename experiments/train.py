@@ -104,6 +104,9 @@ def build_config(args):
         raise config_lib.ConfigError(f"--env: {e}") from None
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())
+    from jsnn.train import check_compiler_options
+
+    check_compiler_options(config)  # xla_options this XLA refuses: a config error now, not a traceback later
     return config
 
 

@@ -432,6 +432,9 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
     assert train_cli.main(["--env", "hopper", "--set", "batch_size=-3", "--out", str(tmp_path / "x")]) == 2
     assert "batch_size" in capsys.readouterr().err
+    assert train_cli.main(["--env", "hopper", "--algo", "ddpg", "--set", "xla_options=xla_gpu_no_such_option=1",
+                           "--out", str(tmp_path / "x")]) == 2
+    assert "xla_options" in (err := capsys.readouterr().err) and "xla_gpu_no_such_option" in err
     assert train_cli.main(["--env", "hopper", "--algo", "fsddpg", "--out", str(tmp_path / "y")]) == 2
     err = capsys.readouterr().err
     assert "--algo ddpg" in err and "--bounds models/hopper-ddpg" in err  # shipped: models/hopper-ddpg/bounds.npz
