@@ -69,6 +69,11 @@ def _flat_leaves(tree: Any) -> dict[str, np.ndarray]:
     return {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves) if np.size(x) > 0}
 
 
+def _shape_dtype(x: Any) -> jax.ShapeDtypeStruct:
+    """The shape and dtype of an array, a jax.ShapeDtypeStruct or a scalar, without copying a device array."""
+    return jax.ShapeDtypeStruct(np.shape(x), x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype)
+
+
 def save_pytree(path: pathlib.Path, tree: Any) -> None:
     """Save a pytree of arrays with orbax (blocking), replacing `path` atomically: the new files are written beside
     it and renamed into place, so a run killed mid-save keeps the previous version."""
@@ -96,25 +101,27 @@ def _recover_previous(path: pathlib.Path) -> None:
 
 
 def restore_pytree(path: pathlib.Path, like: Any) -> Any:
-    """Restore a pytree saved by `save_pytree` into the structure (and dtypes/shapes) of `like`."""
+    """Restore a pytree saved by `save_pytree` into the structure (and dtypes/shapes) of `like`, whose leaves
+    may be arrays or jax.ShapeDtypeStruct (only their shapes and dtypes are read). Leaves come back as NumPy
+    arrays."""
     path = pathlib.Path(path).absolute()
     _recover_previous(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint not found: {path}")
-    template = _flat_leaves(like)
-    abstract = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in template.items()}
+    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
+    specs = [_shape_dtype(x) for _, x in leaves_with_path]
+    abstract = {f"leaf_{i:05d}": spec for i, spec in enumerate(specs) if spec.size > 0}
     try:
         restored = ocp.StandardCheckpointer().restore(path, abstract)
     except (ValueError, KeyError) as e:
         raise CheckpointError(f"checkpoint {path} does not match this run's state: {e}") from None
-    leaves_with_path, treedef = jax.tree_util.tree_flatten_with_path(like)
     out = []
-    for i, (leaf_path, x) in enumerate(leaves_with_path):
-        if np.size(x) == 0:
-            out.append(np.asarray(x))
+    for i, ((leaf_path, x), spec) in enumerate(zip(leaves_with_path, specs)):
+        if spec.size == 0:
+            out.append(np.zeros(spec.shape, spec.dtype))
             continue
-        r = np.asarray(restored[f"leaf_{i:05d}"], dtype=np.asarray(x).dtype)
-        if r.shape != np.shape(x):
+        r = np.asarray(restored[f"leaf_{i:05d}"], dtype=spec.dtype)
+        if r.shape != spec.shape:
             raise CheckpointError(f"checkpoint {path} does not match this run's state: "
                                   f"{jax.tree_util.keystr(leaf_path)} has shape {r.shape}, expected {np.shape(x)}")
         out.append(r)

@@ -40,6 +40,7 @@ from jsnn.train import make_train, with_matmul_precision
 # config fields that change how a run executes, not what it computes (evaluation batching; the neuron kernel, same
 # numbers to float rounding): seeds trained on different machines (GPU, CPU) that differ only in these still merge
 EXECUTION_FIELDS = ("eval_group", "neuron_kernel", "kernel_sums_parts", "xla_options")
+REPLAY_ROWS = "replay_rows"  # host.json: the replay rows a checkpoint holds (the filled ones; _save_checkpoint)
 PROGRESS_FILE = "progress.json"  # steps, wall-clock and device so far: rewritten after every evaluation group
 LOCK_FILE = ".train.lock"  # held (flock) by the one process training in a run directory; holds its pid
 # everything a training run writes besides config.json and its lock (removed when --force restarts a directory)
@@ -346,7 +347,7 @@ def _train_run(config: TrainConfig, out: pathlib.Path, held: contextlib.ExitStac
         like = {"train": host_view(state), "best_actor": best_actor}
         if latest.get("pending"):  # a checkpoint written inside a group: its snapshots await their evaluation
             like["pending_actor"] = jax.tree.map(lambda x: np.stack([x] * len(latest["pending"])), best_actor)
-        restored, host = ckpt.restore(like)
+        restored, host = restore_checkpoint(ckpt, like)
         state = sharding.put_sharded(sharding.pad_leading(restored["train"], seeds_padded), mesh)
         best_actor = restored["best_actor"]
         pending = _pending_from_host(host.pop("pending", []), restored.get("pending_actor"))
@@ -492,14 +493,43 @@ def _evaluate_slots(config, evaluate, params_slots: list, key_slots: list):
 
 def _save_checkpoint(ckpt: CheckpointDir, steps: int, train_state, best_actor, host: dict[str, Any], pending) -> None:
     """The full training state at `steps`; with the snapshots awaiting evaluation where a group is unfinished
-    (their actors stacked into the arrays, the rest as host.json's "pending"; `_pending_from_host` reads them)."""
-    tree = {"train": train_state, "best_actor": best_actor}
+    (their actors stacked into the arrays, the rest as host.json's "pending"; `_pending_from_host` reads them).
+    Of the replay only the rows filled so far are written (host.json's "replay_rows"; `restore_checkpoint`)."""
+    rows = int(np.max(np.asarray(train_state.replay.size)))  # every seed fills alike; the rest were never written
+    cut = jax.tree.map(lambda d: d[:, :rows], train_state.replay.data)
+    tree = {"train": train_state.replace(replay=train_state.replay.replace(data=cut)), "best_actor": best_actor}
+    host = {**host, REPLAY_ROWS: rows}
     if pending:
         tree["pending_actor"] = jax.tree.map(lambda *xs: np.stack(xs), *[p for _, p, _, _ in pending])
         host = {**host, "pending": [{"step": step, "sps": sps,
                                      "metrics": {k: np.asarray(v).tolist() for k, v in metrics.items()}}
                                     for step, _, metrics, sps in pending]}
     ckpt.save(steps, tree, host)
+
+
+def restore_checkpoint(ckpt: CheckpointDir, like: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The latest checkpoint of `ckpt` restored into `like` ({"train": a TrainState with a leading seed axis, ...};
+    its leaves arrays or jax.ShapeDtypeStruct), as NumPy arrays, and its host.json. The replay rows that
+    `_save_checkpoint` left out (those past every seed's size: never written) come back as the zeros they were;
+    a checkpoint written before session 56 holds every row."""
+    host = ckpt.latest_host()
+    rows = None if host is None else host.get(REPLAY_ROWS)
+    full = like["train"].replay.data
+    if rows is not None:
+        cut = jax.tree.map(lambda d: jax.ShapeDtypeStruct((d.shape[0], rows) + tuple(d.shape[2:]), d.dtype), full)
+        like = {**like, "train": like["train"].replace(replay=like["train"].replay.replace(data=cut))}
+    restored, host = ckpt.restore(like)
+    rows = host.pop(REPLAY_ROWS, None)
+    if rows is not None:
+        def refill(got, d):
+            out = np.zeros(d.shape, got.dtype)
+            out[:, :rows] = got
+            return out
+
+        train = restored["train"]
+        data = jax.tree.map(refill, train.replay.data, full)
+        restored = {**restored, "train": train.replace(replay=train.replay.replace(data=data))}
+    return restored, host
 
 
 def _pending_from_host(entries: list[dict[str, Any]], actors) -> list[tuple[int, Any, dict[str, np.ndarray], float]]:

@@ -4,6 +4,7 @@ statistics, E15 targets (truncation vs termination), E18 Polyak averaging, and c
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 from flax import struct
@@ -477,6 +478,37 @@ def test_xla_options_reach_the_chunk_program_and_unknown_ones_fail_before_it(mon
     for bad in ("xla_gpu_no_such_option=1", "xla_gpu_experimental_force_split_k=two"):
         with pytest.raises(ConfigError, match="xla_options"):
             make_train(cfg.replace(xla_options=bad), _LinearEnv(1), make_agent(cfg, 1))
+
+
+def test_a_checkpoint_keeps_the_filled_replay_rows_and_restores_the_whole_state(tmp_path):
+    """run._save_checkpoint writes only the replay rows filled so far (host.json's replay_rows; the rest were
+    never written) and run.restore_checkpoint gives back the whole state, the unwritten rows as zeros; a
+    checkpoint of every row (no replay_rows, as before session 56) restores as it was, and `like` may be abstract."""
+    from jsnn.checkpoint import CheckpointDir, CheckpointError, restore_pytree, save_pytree
+    from jsnn.run import REPLAY_ROWS, _save_checkpoint, restore_checkpoint
+    from jsnn.train import make_train
+
+    cfg = _tiny_config("ddpg", seeds=2, envs_per_seed=2, learning_starts=2, total_steps=100, eval_every=20)
+    trainer = make_train(cfg, _LinearEnv(2), make_agent(cfg, 1))
+    state, _ = trainer.chunk_seeds(trainer.init_seeds(jax.random.split(jax.random.PRNGKey(5), 2)), 7)
+    assert np.asarray(state.replay.size).tolist() == [14, 14] and state.replay.data.obs.shape[:2] == (2, 100)
+    ckpt = CheckpointDir(tmp_path)
+    _save_checkpoint(ckpt, 14, state, state.actor, {"steps": 14}, [])
+    assert json.loads((ckpt.latest() / "host.json").read_text())[REPLAY_ROWS] == 14
+    like = {"train": jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), state), "best_actor": state.actor}
+    restored, host = restore_checkpoint(ckpt, like)
+    assert host == {"steps": 14}
+    jax.tree.map(np.testing.assert_array_equal, restored["train"], jax.tree.map(np.asarray, state))
+    assert restored["train"].replay.data.obs.shape == (2, 100, 3)
+    on_disk = ckpt.latest() / "state"  # the replay there: 14 of 100 rows
+    cut = state.replace(replay=state.replay.replace(data=jax.tree.map(lambda d: d[:, :14], state.replay.data)))
+    assert restore_pytree(on_disk, {"train": cut, "best_actor": state.actor})["train"].replay.data.obs.shape[1] == 14
+    with pytest.raises(CheckpointError, match="shape"):
+        restore_pytree(on_disk, {"train": state, "best_actor": state.actor})
+    save_pytree(on_disk, {"train": state, "best_actor": state.actor})  # every row, and no replay_rows
+    (ckpt.latest() / "host.json").write_text(json.dumps({"steps": 14}))
+    restored, _ = restore_checkpoint(ckpt, like)
+    jax.tree.map(np.testing.assert_array_equal, restored["train"], jax.tree.map(np.asarray, state))
 
 
 def test_learning_draws_no_key_of_the_next_vector_step(monkeypatch):

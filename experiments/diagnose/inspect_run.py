@@ -31,7 +31,7 @@ def main(argv=None) -> int:
     from jsnn.agents import make_agent
     from jsnn.checkpoint import CheckpointDir
     from jsnn.losses import SATURATED
-    from jsnn.run import make_env
+    from jsnn.run import make_env, restore_checkpoint
     from jsnn.train import make_train
 
     out = pathlib.Path(args.run_dir)
@@ -44,7 +44,7 @@ def main(argv=None) -> int:
     trainer = make_train(cfg, batched, agent)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
     like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(trainer.init), keys))
-    restored, host = CheckpointDir(out).restore({"train": like, "best_actor": like.actor})
+    restored, host = restore_checkpoint(CheckpointDir(out), {"train": like, "best_actor": like.actor})
     state = restored["train"]
     print(f"{out}: checkpoint at step {host['steps']}")
     data = state.replay.data
