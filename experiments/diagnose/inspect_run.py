@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     agent = make_agent(cfg, env.action_size)
     trainer = make_train(cfg, batched, agent)
     keys = jax.random.split(jax.random.PRNGKey(0), cfg.seeds)
-    like = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), jax.eval_shape(jax.vmap(trainer.init), keys))
+    like = jax.eval_shape(jax.vmap(trainer.init), keys)  # shapes and dtypes: all a restore reads of it
     restored, host = restore_checkpoint(CheckpointDir(out), {"train": like, "best_actor": like.actor})
     state = restored["train"]
     print(f"{out}: checkpoint at step {host['steps']}")
