@@ -79,9 +79,50 @@ fi
 drop=${JSNN_LOG_DROP-"compiler attribute 'settotalmass' is deprecated|cuda_timer\.cc:[0-9]+\] Delay kernel timed out\
 |The Pallas Triton backend is deprecated|return rule\(ctx, \*in_nodes, compiler_params\
 |^Failed to import (mujoco_)?warp"}
-timeout -k 15 "$job_seconds" "$@" 2>&1 \
-  | { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; } | tee -a "$out/log.txt"
-rc=${PIPESTATUS[0]}
+filter() { if [[ -n $drop ]]; then grep --line-buffered -v -E "$drop"; else cat; fi; }
+if [[ -n ${JSNN_DETACH:-} ]]; then
+  # JSNN_DETACH=NAME: the command runs as a detached job that outlives this call (the tool ends what a command
+  # leaves running, except a process in a session of its own: setsid), so one training process can run for longer
+  # than a call across calls on the same warm machine (no restart, reload or recompile between them). The first
+  # call starts it; each call, this same command line again, waits up to JSNN_JOB_SECONDS for it, prints what it
+  # printed since the last call and packs the artifacts so far: exit 124 while it runs, its own status once it has
+  # ended. Its files: runs/.detached-NAME.{log,pid,rc,shown} (remove them to start a new job of that name).
+  # JSNN_DETACH_STOP=1 first asks a running job to stop: SIGTERM to its Python processes (train.py then pauses
+  # after its chunk, evaluates the snapshots it holds and checkpoints: the call before a lease ends).
+  if [[ ! $JSNN_DETACH =~ ^[A-Za-z0-9_-]+$ ]]; then
+    echo "JSNN_DETACH must be a name of letters, digits, '-' and '_' (got '$JSNN_DETACH')" | tee -a "$out/log.txt"
+    exit 2
+  fi
+  job=runs/.detached-$JSNN_DETACH
+  if [[ ! -f $job.pid ]]; then
+    : >"$job.log"; echo 0 >"$job.shown"
+    setsid bash -c 'echo $$ >"$0.pid.tmp" && mv "$0.pid.tmp" "$0.pid"; "$@" >>"$0.log" 2>&1 </dev/null; echo $? >"$0.rc"' \
+      "$job" "$@" </dev/null >/dev/null 2>&1 &
+    for _ in $(seq 100); do [[ -f $job.pid ]] && break; sleep 0.1; done
+    echo "started detached job $JSNN_DETACH (pid $(cat "$job.pid" 2>/dev/null)): $*" | tee -a "$out/log.txt"
+  fi
+  pid=$(cat "$job.pid")
+  if [[ -n ${JSNN_DETACH_STOP:-} && ! -f $job.rc ]]; then
+    pkill -TERM -g "$pid" python && echo "asked detached job $JSNN_DETACH to stop (SIGTERM to its Python)" \
+      | tee -a "$out/log.txt"
+  fi
+  deadline=$((SECONDS + job_seconds))
+  while [[ ! -f $job.rc ]] && kill -0 "$pid" 2>/dev/null && (( SECONDS < deadline )); do sleep 1; done
+  shown=$(cat "$job.shown"); total=$(wc -l <"$job.log")
+  tail -n +$((shown + 1)) "$job.log" | head -n $((total - shown)) | filter | tee -a "$out/log.txt"
+  echo "$total" >"$job.shown"
+  if [[ -f $job.rc ]]; then
+    rc=$(cat "$job.rc"); echo "detached job $JSNN_DETACH ended: exit $rc" | tee -a "$out/log.txt"
+  elif kill -0 "$pid" 2>/dev/null; then
+    rc=124; echo "detached job $JSNN_DETACH still running (pid $pid): the same command again follows it" \
+      | tee -a "$out/log.txt"
+  else
+    rc=137; echo "detached job $JSNN_DETACH ended without an exit status (killed)" | tee -a "$out/log.txt"
+  fi
+else
+  timeout -k 15 "$job_seconds" "$@" 2>&1 | filter | tee -a "$out/log.txt"
+  rc=${PIPESTATUS[0]}
+fi
 tar czf "$out/artifacts.tgz" --exclude=checkpoints --exclude=xla-cache runs
 new_list=$out/.xla-cache-new
 { cat "$new_list" 2>/dev/null; LC_ALL=C comm -13 <(echo "$cache_before") <(cache_entries); } | sed '/^$/d' \

@@ -8,7 +8,9 @@ import os
 import pathlib
 import shutil
 import subprocess
+import sys
 import tarfile
+import time
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 
@@ -52,3 +54,67 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     # two jobs in one tool call (lease_hopper_fsddpg.sh start: the gate, then training): both jobs' entries
     job("echo d > runs/xla-cache/new-4")
     assert _names(job("echo e > 'runs/xla-cache/new 5'", fresh_out=False)) == {"new-4", "new 5"}
+
+
+def test_a_detached_job_outlives_its_call_and_the_next_call_follows_it(tmp_path):
+    """JSNN_DETACH=NAME: the first call starts the command in a session of its own and returns at its time limit
+    (exit 124) with what it printed so far, leaving it running; the same command again waits for it, prints only
+    the lines since, and returns its exit status; a third call reports the same end without starting it again."""
+    root = tmp_path / "repo"
+    (root / "experiments").mkdir(parents=True)
+    shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / ".from.whl").touch()
+    out = tmp_path / "out"
+    command = "echo started >> runs/runs.txt; echo one; sleep 3; echo two; exit 5"
+
+    def call(seconds):
+        shutil.rmtree(out, ignore_errors=True)
+        env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
+               "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": "t1"}
+        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
+                           capture_output=True, text=True, timeout=60)
+        return r.returncode, (out / "log.txt").read_text().splitlines()
+
+    t0 = time.monotonic()
+    rc, log = call(1)
+    assert time.monotonic() - t0 < 2.5  # the job holds none of the call's output pipes (the tool would wait on them)
+    assert rc == 124 and "one" in log and "two" not in log and "still running" in log[-2], log
+    assert (out / "artifacts.tgz").exists()
+    rc, log = call(30)
+    assert rc == 5 and "two" in log and "one" not in log and "detached job t1 ended: exit 5" in log, log
+    rc, log = call(30)
+    assert rc == 5 and "two" not in log and "detached job t1 ended: exit 5" in log, log
+    assert (root / "runs" / "runs.txt").read_text() == "started\n"  # started once
+
+
+def test_a_detached_job_asked_to_stop_pauses(tmp_path):
+    """JSNN_DETACH_STOP=1: the job's Python processes get SIGTERM (train.py's pause) and the call returns their
+    status once the job has ended; the shell around them is left to finish."""
+    root = tmp_path / "repo"
+    (root / "experiments").mkdir(parents=True)
+    shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / ".from.whl").touch()
+    out = tmp_path / "out"
+    script = ("import signal, sys, time\n"
+              "signal.signal(signal.SIGTERM, lambda *a: (print('paused', flush=True), sys.exit(3)))\n"
+              "print('training', flush=True)\ntime.sleep(60)\n")
+    (root / "job.py").write_text(script)
+    command = f"{sys.executable} job.py; rc=$?; echo after; exit $rc"
+
+    def call(seconds, **extra):
+        env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
+               "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": "t2", **extra}
+        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
+                           capture_output=True, text=True, timeout=60)
+        return r.returncode, (out / "log.txt").read_text().splitlines()
+
+    rc, log = call(2)
+    assert rc == 124 and "training" in log, log
+    t0 = time.monotonic()
+    rc, log = call(30, JSNN_DETACH_STOP="1")
+    assert rc == 3 and log[-4:-1] == ["paused", "after", "detached job t2 ended: exit 3"], log
+    assert time.monotonic() - t0 < 20
