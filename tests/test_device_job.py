@@ -21,17 +21,11 @@ def _names(tgz: pathlib.Path) -> set[str]:
 
 
 def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
-    root = tmp_path / "repo"
-    (root / "experiments").mkdir(parents=True)
-    shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
+    root, site, out = _machine(tmp_path)
     (root / ".xla-cache").mkdir()
     (root / ".xla-cache" / "carried-entry").write_text("compiled elsewhere")  # carried in: not sent back
     (root / ".xla-cache-hc" / "sub").mkdir(parents=True)  # a second carried folder seeds the cache too
     (root / ".xla-cache-hc" / "sub" / "carried-hc").write_text("compiled elsewhere")
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / ".from.whl").touch()  # the wheels are installed on this "machine"
-    out = tmp_path / "out"
     env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120", "JSNN_JOB_SECONDS": "60"}
 
     def job(command, fresh_out=True):  # fresh_out: a new tool call (its $OUT starts empty)
@@ -56,35 +50,42 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     assert _names(job("echo e > 'runs/xla-cache/new 5'", fresh_out=False)) == {"new-4", "new 5"}
 
 
-def test_a_detached_job_outlives_its_call_and_the_next_call_follows_it(tmp_path):
-    """JSNN_DETACH=NAME: the first call starts the command in a session of its own and returns at its time limit
-    (exit 124) with what it printed so far, leaving it running; the same command again waits for it, prints only
-    the lines since, and returns its exit status; a third call reports the same end without starting it again."""
+def _machine(tmp_path):
+    """A stand-in machine: a repository holding device_job.sh, wheels marked installed, an $OUT folder."""
     root = tmp_path / "repo"
     (root / "experiments").mkdir(parents=True)
     shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
     site = tmp_path / "site"
     site.mkdir()
     (site / ".from.whl").touch()
-    out = tmp_path / "out"
+    return root, site, tmp_path / "out"
+
+
+def _detached_call(tmp_path, name, command, seconds, **extra):
+    """One tool call of `device_job.sh bash -c COMMAND` as the detached job `name`: (exit status, log lines)."""
+    root, site, out = tmp_path / "repo", tmp_path / "site", tmp_path / "out"
+    shutil.rmtree(out, ignore_errors=True)  # each tool call's $OUT starts empty
+    env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
+           "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": name, **extra}
+    r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
+                       capture_output=True, text=True, timeout=60)
+    return r.returncode, (out / "log.txt").read_text().splitlines()
+
+
+def test_a_detached_job_outlives_its_call_and_the_next_call_follows_it(tmp_path):
+    """JSNN_DETACH=NAME: the first call starts the command in a session of its own and returns at its time limit
+    (exit 124) with what it printed so far, leaving it running; the same command again waits for it, prints only
+    the lines since, and returns its exit status; a third call reports the same end without starting it again."""
+    root, _, out = _machine(tmp_path)
     command = "echo started >> runs/runs.txt; echo one; sleep 3; echo two; exit 5"
-
-    def call(seconds):
-        shutil.rmtree(out, ignore_errors=True)
-        env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
-               "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": "t1"}
-        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
-                           capture_output=True, text=True, timeout=60)
-        return r.returncode, (out / "log.txt").read_text().splitlines()
-
     t0 = time.monotonic()
-    rc, log = call(1)
+    rc, log = _detached_call(tmp_path, "t1", command, 1)
     assert time.monotonic() - t0 < 2.5  # the job holds none of the call's output pipes (the tool would wait on them)
     assert rc == 124 and "one" in log and "two" not in log and "still running" in log[-2], log
     assert (out / "artifacts.tgz").exists()
-    rc, log = call(30)
+    rc, log = _detached_call(tmp_path, "t1", command, 30)
     assert rc == 5 and "two" in log and "one" not in log and "detached job t1 ended: exit 5" in log, log
-    rc, log = call(30)
+    rc, log = _detached_call(tmp_path, "t1", command, 30)
     assert rc == 5 and "two" not in log and "detached job t1 ended: exit 5" in log, log
     assert (root / "runs" / "runs.txt").read_text() == "started\n"  # started once
 
@@ -92,29 +93,13 @@ def test_a_detached_job_outlives_its_call_and_the_next_call_follows_it(tmp_path)
 def test_a_detached_job_asked_to_stop_pauses(tmp_path):
     """JSNN_DETACH_STOP=1: the job's Python processes get SIGTERM (train.py's pause) and the call returns their
     status once the job has ended; the shell around them is left to finish."""
-    root = tmp_path / "repo"
-    (root / "experiments").mkdir(parents=True)
-    shutil.copy(REPO / "experiments" / "device_job.sh", root / "experiments")
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / ".from.whl").touch()
-    out = tmp_path / "out"
-    script = ("import signal, sys, time\n"
-              "signal.signal(signal.SIGTERM, lambda *a: (print('paused', flush=True), sys.exit(3)))\n"
-              "print('training', flush=True)\ntime.sleep(60)\n")
-    (root / "job.py").write_text(script)
+    root, _, _ = _machine(tmp_path)
+    pause = "signal.signal(signal.SIGTERM, lambda *a: (print('paused', flush=True), sys.exit(3)))"
+    (root / "job.py").write_text(f"import signal, sys, time\n{pause}\nprint('training', flush=True)\ntime.sleep(60)\n")
     command = f"{sys.executable} job.py; rc=$?; echo after; exit $rc"
-
-    def call(seconds, **extra):
-        env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
-               "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": "t2", **extra}
-        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
-                           capture_output=True, text=True, timeout=60)
-        return r.returncode, (out / "log.txt").read_text().splitlines()
-
-    rc, log = call(2)
+    rc, log = _detached_call(tmp_path, "t2", command, 2)
     assert rc == 124 and "training" in log, log
     t0 = time.monotonic()
-    rc, log = call(30, JSNN_DETACH_STOP="1")
+    rc, log = _detached_call(tmp_path, "t2", command, 30, JSNN_DETACH_STOP="1")
     assert rc == 3 and log[-4:-1] == ["paused", "after", "detached job t2 ended: exit 3"], log
     assert time.monotonic() - t0 < 20
