@@ -96,8 +96,11 @@ if [[ -n ${JSNN_DETACH:-} ]]; then
   job=runs/.detached-$JSNN_DETACH
   if [[ ! -f $job.pid ]]; then
     : >"$job.log"; echo 0 >"$job.shown"
-    setsid bash -c 'echo $$ >"$0.pid.tmp" && mv "$0.pid.tmp" "$0.pid"; "$@" >>"$0.log" 2>&1 </dev/null; echo $? >"$0.rc"' \
-      "$job" "$@" </dev/null >/dev/null 2>&1 &
+    if command -v setsid >/dev/null; then session=(setsid); else  # (util-linux's; else Python's own call)
+      session=(python3 -c 'import os, sys; os.setsid(); os.execvp(sys.argv[1], sys.argv[1:])')
+    fi
+    runner='echo $$ >"$0.pid.tmp" && mv "$0.pid.tmp" "$0.pid"; "$@" >>"$0.log" 2>&1 </dev/null; echo $? >"$0.rc"'
+    "${session[@]}" bash -c "$runner" "$job" "$@" </dev/null >/dev/null 2>&1 &  # none of the call's pipes held
     for _ in $(seq 100); do [[ -f $job.pid ]] && break; sleep 0.1; done
     echo "started detached job $JSNN_DETACH (pid $(cat "$job.pid" 2>/dev/null)): $*" | tee -a "$out/log.txt"
   fi
