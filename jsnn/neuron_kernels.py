@@ -75,6 +75,9 @@ class _Constants(NamedTuple):
     lean: bool = False  # "pallas_lean": a spikes-only LIF pass writes bfloat16 spikes and keeps no voltages
     lanes: int = 0  # set by `_call`: the neurons of an unpadded, masked call (0: padded, every lane is a neuron)
     parts: int = 1  # set by `fused_recurrence`: the input parts the kernel sums as it loads them
+    # set by `fused_recurrence`: the width of the one bias block every kernel instance reads (the layer's bias
+    # repeated to BLOCK lanes, where its neurons tile the blocks); 0: a bias row of all N lanes, block by block
+    bias_tile: int = 0
 
 
 VARIANTS = ("pallas", "pallas_prefetch", "pallas_lean")  # the kernels' schedules (module doc)
@@ -240,17 +243,25 @@ def _encoder_kernel(current_ref, z_ref, *, k: _Constants):
         _store(z_ref, t, z, k)
 
 
+def _block(n: int) -> int:
+    """The neurons per kernel instance for a call over n neurons: BLOCK, or the power of 2 (>= 16) that holds n."""
+    from jax.experimental import pallas as pl
+
+    return min(BLOCK, max(16, pl.next_power_of_2(n)))
+
+
 def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
-          out_steps: int | None = None, dtypes: tuple | None = None) -> tuple[Array, ...]:
+          out_steps: int | None = None, dtypes: tuple | None = None, shared: tuple[int, ...] = ()) -> tuple[Array, ...]:
     """Run `kernel` over [T_j, N] arrays in blocks of BLOCK neurons; the outputs are [out_steps, N] (default: the
-    first input's T), float32 unless `dtypes` names one per output. Where N is not a multiple of the block, the
-    inputs are padded and the outputs sliced (two more XLA passes per array), or, with `k.prefetch`, the last
-    block overhangs N and the kernel masks its loads and stores instead (`k.lanes`)."""
+    first input's T), float32 unless `dtypes` names one per output; the inputs at the indices `shared` are one
+    [T_j, block] block that every instance reads (a tiled bias row, `fused_recurrence`). Where N is not a multiple
+    of the block, the inputs are padded and the outputs sliced (two more XLA passes per array), or, with
+    `k.prefetch`, the last block overhangs N and the kernel masks its loads and stores instead (`k.lanes`)."""
     from jax.experimental import pallas as pl
 
     n = inputs[0].shape[1]
     steps = inputs[0].shape[0] if out_steps is None else out_steps
-    block = min(BLOCK, max(16, pl.next_power_of_2(n)))
+    block = _block(n)
     blocks = pl.cdiv(n, block)
     width = n
     if blocks * block != n:
@@ -258,10 +269,10 @@ def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
             k = k._replace(lanes=n)
         else:
             width = blocks * block
-            inputs = tuple(jnp.pad(a, ((0, 0), (0, width - n))) for a in inputs)
+            inputs = tuple(a if i in shared else jnp.pad(a, ((0, 0), (0, width - n))) for i, a in enumerate(inputs))
 
-    def spec(rows):
-        return pl.BlockSpec((rows, block), lambda j: (0, j))
+    def spec(rows, one_block=False):
+        return pl.BlockSpec((rows, block), (lambda j: (0, 0)) if one_block else (lambda j: (0, j)))
 
     params = None
     if not k.interpret:  # Triton's parameters also pick the Triton backend (JAX 0.10 defaults to Mosaic GPU, which
@@ -273,7 +284,7 @@ def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
         functools.partial(kernel, k=k),
         out_shape=[jax.ShapeDtypeStruct((steps, width), d) for d in (dtypes or (jnp.float32,) * num_outputs)],
         grid=(blocks,),
-        in_specs=[spec(a.shape[0]) for a in inputs],
+        in_specs=[spec(a.shape[0], i in shared) for i, a in enumerate(inputs)],
         out_specs=[spec(steps)] * num_outputs,
         interpret=k.interpret,
         compiler_params=params,
@@ -285,7 +296,12 @@ def _call(kernel, inputs: tuple[Array, ...], num_outputs: int, k: _Constants,
 # The input x is a tuple of parts [T, N] summed in the kernel (`fused_recurrence`); each part's cotangent is x_bar.
 @functools.partial(jax.custom_vjp, nondiff_argnums=(2,))
 def _fused(xs: tuple[Array, ...], bias: Array, k: _Constants) -> tuple[Array, ...]:
-    return _call(_forward_kernel, (*xs, bias), 2 if k.spiking else 1, k)
+    return _call(_forward_kernel, (*xs, bias), 2 if k.spiking else 1, k, shared=_bias_at(k))
+
+
+def _bias_at(k: _Constants) -> tuple[int, ...]:
+    """`_call`'s `shared` for a kernel whose inputs are (x parts, bias, ...): the bias, where it is one tiled block."""
+    return (k.parts,) if k.bias_tile else ()
 
 
 def _fused_fwd(xs, bias, k):
@@ -314,7 +330,10 @@ def _adjoint(k: _Constants, v: Array, spike_bar: list[Array], v_bar: Array | Non
 
 def _with_bias_bar(x_bar: Array, k: _Constants) -> tuple[tuple[Array, ...], Array]:
     """(x_bar for each input part, the bias row's cotangent): the parts are summed, so each one's cotangent is x_bar;
-    the bias is added at every step, so its cotangent is x_bar summed over T."""
+    the bias is added at every step, so its cotangent is x_bar summed over T (and, for a tiled bias block, over the
+    blocks that read it)."""
+    if k.bias_tile:
+        return (x_bar,) * k.parts, jnp.sum(x_bar.reshape(x_bar.shape[0], -1, k.bias_tile), axis=(0, 1))[None]
     return (x_bar,) * k.parts, jnp.sum(x_bar, axis=0, keepdims=True)
 
 
@@ -341,7 +360,8 @@ def _fused_spikes(xs: tuple[Array, ...], bias: Array, k: _Constants) -> Array:
 def _spikes_only(xs, bias, k):
     """The forward kernel's spikes, float32 (written as bfloat16 with `k.lean`: 0 and 1 are exact in it)."""
     dtype = jnp.bfloat16 if k.lean else jnp.float32
-    (z,) = _call(functools.partial(_forward_kernel, with_v=False), (*xs, bias), 1, k, dtypes=(dtype,))
+    (z,) = _call(functools.partial(_forward_kernel, with_v=False), (*xs, bias), 1, k, dtypes=(dtype,),
+                 shared=_bias_at(k))
     return z.astype(jnp.float32)
 
 
@@ -358,7 +378,7 @@ def _fused_spikes_bwd(k, residual, z_bar):
         return _adjoint(k, residual, [jnp.zeros_like(residual) if _is_zero(z_bar) else z_bar], None)
     xs, bias = residual
     z_bar = jnp.zeros_like(xs[0]) if _is_zero(z_bar) else z_bar
-    (x_bar,) = _call(_recompute_backward_kernel, (*xs, bias, z_bar), 1, k)
+    (x_bar,) = _call(_recompute_backward_kernel, (*xs, bias, z_bar), 1, k, shared=_bias_at(k))
     return _with_bias_bar(x_bar, k)
 
 
@@ -374,11 +394,18 @@ def fused_recurrence(x: Array | tuple[Array, ...], k: _Constants, bias: Array | 
     parts = tuple(x) if isinstance(x, (tuple, list)) else (x,)
     shape = parts[0].shape
     flat = tuple(jnp.asarray(p, jnp.float32).reshape(shape[0], -1) for p in parts)
+    lanes, n = flat[0].shape[1], (shape[-1] if len(shape) > 1 else 1)
+    # where the layer's n neurons tile every block (the hidden layers: 512 or 256 of a 512-lane block), one block
+    # of the repeated bias serves all instances: no [1, N] row materialised per call (an XLA broadcast of its own)
+    tile = _block(lanes) if _block(lanes) % n == 0 and lanes % _block(lanes) == 0 else 0
+    width = tile or lanes
     if bias is None:
-        row = jnp.zeros((1, flat[0].shape[1]), jnp.float32)
-    else:  # [n] (checked by jsnn.neurons), repeated over the batch axes of the flattened neurons
+        row = jnp.zeros((1, width), jnp.float32)
+    elif tile:  # [n] (checked by jsnn.neurons), repeated to the block's lanes: lane p holds bias[p % n]
+        row = jnp.tile(jnp.asarray(bias, jnp.float32), tile // n).reshape(1, tile)
+    else:  # repeated over the batch axes of the flattened neurons
         row = jnp.broadcast_to(jnp.asarray(bias, jnp.float32), shape[1:]).reshape(1, -1)
-    k = k._replace(parts=len(flat))
+    k = k._replace(parts=len(flat), bias_tile=tile)
     if not with_v:
         if not k.spiking:
             raise ValueError("with_v=False is for LIF layers (an LI layer's output is its voltages)")

@@ -115,6 +115,48 @@ def test_kernel_adds_the_bias_as_the_scan_of_x_plus_bias(spiking):
     np.testing.assert_array_equal(np.asarray(lif_scan(one_neuron, kernel="pallas")), np.asarray(lif_scan(one_neuron)))
 
 
+@pytest.mark.parametrize("spiking", [True, False])
+def test_a_bias_whose_neurons_tile_the_blocks_is_one_shared_block(spiking):
+    """A layer of 64 neurons over a batch of 16 (1,024 lanes, two 512-lane blocks): the kernels read one [1, 512]
+    block of the bias repeated (no [1, 1024] row), with the values of the scan of x + bias exactly and its
+    gradients (the bias's summed over T and the blocks) to float rounding, every variant alike, vmapped."""
+    from jsnn import neuron_kernels
+
+    x = jnp.stack([_inputs((6, 16, 64), seed=s) for s in range(2)])
+    bias = jnp.stack([_inputs((64,), 8.0, seed=10 + s) for s in range(2)])
+    w = _inputs((6, 16, 64), 1.0, 5)
+    loss = lambda x, b, kernel: jnp.sum(_layer(x, b, kernel, spiking) * w)
+    grad = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1)), in_axes=(0, 0, None)), static_argnums=2)
+    g_scan = grad(x, bias, "scan")
+    g = {}
+    for variant in VARIANTS:
+        out = jax.jit(jax.vmap(lambda a, b, v=variant: _layer(a, b, v, spiking)))(x, bias)
+        for s in range(2):
+            np.testing.assert_array_equal(np.asarray(out[s]), np.asarray(_layer(x[s] + bias[s], None, "scan", spiking)))
+        g[variant] = grad(x, bias, variant)
+        for g_v, g_s in zip(g[variant], g_scan):
+            assert float(jnp.abs(g_s).max()) > 1e-3
+            np.testing.assert_allclose(np.asarray(g_v), np.asarray(g_s), rtol=1e-4, atol=1e-5)
+        jaxpr = jax.make_jaxpr(jax.grad(loss, argnums=(0, 1)), static_argnums=2)(x[0], bias[0], variant)
+        shapes = [[v.aval.shape for v in e.invars] for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "pallas_call"]
+        assert (1, neuron_kernels.BLOCK) in shapes[0], shapes  # the forward kernel's bias: one block
+        assert not any((1, 1024) in call for call in shapes), shapes  # no bias row of every lane, in any kernel
+    for variant in VARIANTS[1:]:  # the variants change the schedule, not the numbers
+        for g_v, g_p in zip(g[variant], g["pallas"]):
+            np.testing.assert_array_equal(np.asarray(g_v), np.asarray(g_p))
+
+
+def _all_eqns(jaxpr):
+    """Every equation of a jaxpr and of the jaxprs nested in its equations' parameters."""
+    for e in jaxpr.eqns:
+        yield e
+        for v in e.params.values():
+            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from _all_eqns(inner)
+
+
 @pytest.mark.parametrize("variant", VARIANTS)
 @pytest.mark.parametrize("spiking", [True, False])
 def test_kernel_sums_the_input_parts_as_the_scan_of_their_sum(variant, spiking):
