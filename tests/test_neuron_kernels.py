@@ -394,6 +394,10 @@ def test_kernels_lower_for_a_gpu_with_triton(variant):
             assert set(re.findall(r"num_warps = (\d+)", text)) == {"4" if variant == "pallas" else "16"}
             padded = "stablehlo.pad" in text  # pallas: each input padded to the block, each output sliced back
             assert padded == (features == 3 and variant == "pallas")
+            if features == 256 and spiking:  # seeds vmapped, as in training: the shared bias block lowers too
+                seeds = jax.jit(jax.vmap(jax.grad(loss, argnums=(0, 1))))
+                traced = seeds.trace(jnp.stack([x] * 2), jnp.stack([bias] * 2))
+                assert traced.lower(lowering_platforms=("cuda",)).as_text().count("__gpu$xla.gpu.triton") == 2
             # an input in two parts: the kernel adds them, so no XLA add over [T, N] is left, forward or backward
             two = jax.jit(jax.grad(lambda a, b, bias, k=k, spiking=spiking: jnp.sum(
                 fused_recurrence((a, b), k, bias, with_v=not spiking)[0]), argnums=(0, 1)))
