@@ -332,9 +332,8 @@ def _with_bias_bar(x_bar: Array, k: _Constants) -> tuple[tuple[Array, ...], Arra
     """(x_bar for each input part, the bias row's cotangent): the parts are summed, so each one's cotangent is x_bar;
     the bias is added at every step, so its cotangent is x_bar summed over T (and, for a tiled bias block, over the
     blocks that read it)."""
-    if k.bias_tile:
-        return (x_bar,) * k.parts, jnp.sum(x_bar.reshape(x_bar.shape[0], -1, k.bias_tile), axis=(0, 1))[None]
-    return (x_bar,) * k.parts, jnp.sum(x_bar, axis=0, keepdims=True)
+    width = k.bias_tile or x_bar.shape[1]  # the bias row's lanes; a tiled block is read by every [T, width] slice
+    return (x_bar,) * k.parts, jnp.sum(x_bar.reshape(x_bar.shape[0], -1, width), axis=(0, 1))[None]
 
 
 def _values(xs) -> tuple[Array, ...]:
@@ -397,7 +396,8 @@ def fused_recurrence(x: Array | tuple[Array, ...], k: _Constants, bias: Array | 
     lanes, n = flat[0].shape[1], (shape[-1] if len(shape) > 1 else 1)
     # where the layer's n neurons tile every block (the hidden layers: 512 or 256 of a 512-lane block), one block
     # of the repeated bias serves all instances: no [1, N] row materialised per call (an XLA broadcast of its own)
-    tile = _block(lanes) if _block(lanes) % n == 0 and lanes % _block(lanes) == 0 else 0
+    block = _block(lanes)
+    tile = block if block % n == 0 and lanes % block == 0 else 0
     width = tile or lanes
     if bias is None:
         row = jnp.zeros((1, width), jnp.float32)

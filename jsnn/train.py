@@ -22,7 +22,7 @@ from jax.sharding import PartitionSpec as P
 
 from jsnn import losses
 from jsnn.agents import Agent
-from jsnn.config import ConfigError, TrainConfig
+from jsnn.config import ConfigError, TrainConfig, parse_xla_options
 from jsnn.exploration import NoiseParams, noise_init, noise_reset, noise_sample
 from jsnn.replay import ReplayBuffer, Transition, replay_add, replay_init, replay_sample
 
@@ -273,14 +273,23 @@ def with_matmul_precision(fn: Callable, precision: str | None) -> Callable:
 def check_compiler_options(config: TrainConfig) -> None:
     """ConfigError naming `xla_options` if this XLA does not know one of its options (found by compiling a
     trivial program with them: milliseconds, where the training chunk's compile would fail after minutes)."""
-    options = config.compiler_options()
+    refusal = _refusal(config.xla_options)
+    if refusal:
+        raise ConfigError(f"config field 'xla_options': this XLA refuses {config.xla_options!r}: {refusal}")
+
+
+@functools.lru_cache(maxsize=8)
+def _refusal(xla_options: str) -> str | None:
+    """XLA's first line of complaint about compiling with `xla_options` (None: accepted), once per process and
+    options (train.py checks them before anything, make_train again for each layout)."""
+    options = parse_xla_options(xla_options)
     if not options:
-        return
+        return None
     try:
         jax.jit(lambda: jnp.zeros(()), compiler_options=options).lower().compile()
     except Exception as e:  # jax.errors.JaxRuntimeError: "No such compile option: ..." or a bad value
-        raise ConfigError(f"config field 'xla_options': this XLA refuses {config.xla_options!r}: "
-                          f"{str(e).splitlines()[0]}") from None
+        return str(e).splitlines()[0]
+    return None
 
 
 def make_noise_params(config: TrainConfig) -> NoiseParams:
