@@ -25,7 +25,8 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     """Compile one training chunk of `chunk_steps` env steps per seed (learning from the first vector step),
     then time `chunks` more. Returns env-steps/s per seed (`sps`) and all seeds (`sps_all`), ms per update
     (all seeds together), compile s (compile + first chunk) and the config used. `neuron_kernel` None: train.py's
-    default for this machine (`jsnn.neurons.host_kernel`)."""
+    default for this machine (`jsnn.neurons.host_kernel`); `xla_options` too is train.py's unless `overrides` set
+    it (`jsnn.train.host_xla_options`; `xla_options=""` for XLA's defaults)."""
     import jax
     import numpy as np
 
@@ -33,13 +34,15 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     from jsnn.agents import make_agent
     from jsnn.neurons import host_kernel
     from jsnn.run import make_env
-    from jsnn.train import make_train
+    from jsnn.train import host_xla_options, make_train
 
     n = envs_per_seed
     preset_env = env_name if config_lib.preset_path(algo, env_name).is_file() else "hopper"
     cfg_overrides = [f"env={env_name}", f"seeds={seeds}", f"envs_per_seed={n}", f"learning_starts={n}",
                      f"eval_every={chunk_steps}", f"total_steps={chunk_steps * (chunks + 1)}",
-                     f"neuron_kernel={neuron_kernel or host_kernel()}"] + list(overrides or [])
+                     f"neuron_kernel={neuron_kernel or host_kernel()}"]
+    cfg_overrides += [f"xla_options={host_xla_options(algo)}"] if host_xla_options(algo) else []
+    cfg_overrides += list(overrides or [])
     cfg = config_lib.load(algo, preset_env, overrides=cfg_overrides)
     env, benv = make_env(cfg)
     d = env.observation_size
@@ -68,9 +71,9 @@ def measure_training(algo: str, env_name: str, seeds: int, envs_per_seed: int, c
     dt = (time.perf_counter() - t0) / chunks
     sps = cfg.eval_every / dt
     updates = vector_steps * cfg.updates_per_step
-    return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "seeds": cfg.seeds,
-            "envs_per_seed": n, "sps": sps, "sps_all": sps * cfg.seeds, "ms_per_update": 1e3 * dt / updates,
-            "compile_s": compile_s,
+    return {"algo": algo, "env": env_name, "neuron_kernel": cfg.neuron_kernel, "xla_options": cfg.xla_options,
+            "seeds": cfg.seeds, "envs_per_seed": n, "sps": sps, "sps_all": sps * cfg.seeds,
+            "ms_per_update": 1e3 * dt / updates, "compile_s": compile_s,
             "updates_per_step": cfg.updates_per_step, "batch_size": cfg.batch_size, "config": cfg}
 
 

@@ -5,8 +5,8 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 `envs_per_seed` defaults to 8 environments per seed with as many updates per vector step (the study's one update
 per environment step, 8x fewer sequential environment steps; 40 learned markedly slower on HalfCheetah and pinned a
 quarter of Hopper's actors, RESULTS.md), 25 snapshots are evaluated per batched rollout (`eval_group`, 10 on a
-CPU), and the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas_prefetch`; "scan" on a CPU); on a CPU
-envs_per_seed defaults to 1.
+CPU), the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas_prefetch`; "scan" on a CPU) and
+FS-DDPG's chunk compiles with `xla_options` jsnn.train.GPU_FSDDPG_XLA_OPTIONS; on a CPU envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -96,6 +96,10 @@ def build_config(args):
         overrides.append(f"eval_group={GPU_EVAL_GROUP}")
     if "neuron_kernel" not in explicit:  # fused Pallas kernels on a GPU: an FS-DDPG update of 5 seeds 2.34 -> 1.73
         overrides.append(f"neuron_kernel={host_kernel()}")  # ms on an H100 (BENCHMARKS.md); no effect on DDPG
+    from jsnn.train import check_compiler_options, host_xla_options
+
+    if "xla_options" not in explicit and host_xla_options(args.algo):  # FS-DDPG on a GPU: ~12 % less per update
+        overrides.append(f"xla_options={host_xla_options(args.algo)}")
     import envs
 
     try:  # the robot's canonical name (Gymnasium ids and aliases too), so that its study preset is found
@@ -104,8 +108,6 @@ def build_config(args):
         raise config_lib.ConfigError(f"--env: {e}") from None
     config = config_lib.load(args.algo, env, args.config, overrides + args.set,
                              preset=config_lib.preset_path(args.algo, env).is_file())
-    from jsnn.train import check_compiler_options
-
     check_compiler_options(config)  # xla_options this XLA refuses: a config error now, not a traceback later
     return config
 

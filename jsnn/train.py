@@ -270,6 +270,19 @@ def with_matmul_precision(fn: Callable, precision: str | None) -> Callable:
     return wrapped
 
 
+# FS-DDPG's training chunk on a GPU: XLA's weight gradients without split-K (its pads of the T x B rows and the sum
+# of the halves) and without DotMerger (the critic's state branch and the actor's first layer merged, then sliced
+# apart): a 5-seed Hopper update 1.389 -> 1.226 ms on an H100 (-11.7 %, the same in either order), HalfCheetah's
+# 2.050 -> 1.828 (8 envs) and 1.430 -> 1.249 (80); DDPG's unchanged (BENCHMARKS.md, session 57)
+GPU_FSDDPG_XLA_OPTIONS = "xla_gpu_experimental_force_split_k=1,xla_gpu_dot_merger_threshold_mb=0"
+
+
+def host_xla_options(algo: str) -> str:
+    """train.py's default `xla_options` for `algo` on this machine's default backend: GPU_FSDDPG_XLA_OPTIONS for
+    FS-DDPG on a GPU, else "" (XLA's defaults)."""
+    return GPU_FSDDPG_XLA_OPTIONS if algo == "fsddpg" and jax.default_backend() == "gpu" else ""
+
+
 def check_compiler_options(config: TrainConfig) -> None:
     """ConfigError naming `xla_options` if this XLA does not know one of its options (found by compiling a
     trivial program with them: milliseconds, where the training chunk's compile would fail after minutes)."""

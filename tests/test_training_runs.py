@@ -475,10 +475,16 @@ def test_cli_errors_are_clear(tmp_path, capsys):
 
 def test_gpu_default_layout(monkeypatch):
     """On a GPU train.py defaults to 8 envs/seed with 8 updates per vector step (one per environment step), no early
-    phase, 25 snapshots per evaluation and the prefetching Pallas neurons; explicit settings are kept as given."""
+    phase, 25 snapshots per evaluation, the prefetching Pallas neurons and, for FS-DDPG, the chunk's XLA options
+    (known to this XLA: build_config compiles with them); explicit settings are kept as given."""
     import jax
 
+    from jsnn.train import GPU_FSDDPG_XLA_OPTIONS
+
     train_cli = load_script("experiments/train.py")
+    spiking = lambda *argv: train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "fsddpg",
+                                                                         *argv]))
+    assert spiking().xla_options == ""  # a CPU: XLA's defaults
 
     build = lambda *argv: train_cli.build_config(train_cli.parse_args(["--env", "hopper", "--algo", "ddpg", *argv]))
     cpu = build()
@@ -489,6 +495,8 @@ def test_gpu_default_layout(monkeypatch):
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
     assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas_prefetch")
     assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
+    assert gpu.xla_options == "" and spiking().xla_options == GPU_FSDDPG_XLA_OPTIONS  # DDPG's update: no gain
+    assert spiking("--set", 'xla_options=""').xla_options == ""
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
     forced = build("--layout", "gpu")  # the GPU's layout on a CPU (its seed merges with GPU-trained seeds)
     assert forced.replace(neuron_kernel="pallas_prefetch") == gpu and forced.neuron_kernel == "scan"
