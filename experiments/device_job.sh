@@ -4,7 +4,8 @@
 #   bash experiments/device_job.sh COMMAND [ARGS...]      e.g.  bash experiments/device_job.sh bash experiments/reproduce.sh hopper 8.3
 #
 # Installs the carried wheels (.whl/, from ../shared/device/wheels.sh) once per machine, sets the persistent XLA
-# compilation cache (runs/xla-cache: a resumed command on the same warm machine skips compilation), runs the
+# compilation cache ($JSNN_XLA_CACHE, /tmp/jsnn-xla-cache: a resumed command on the same warm machine skips
+# compilation), runs the
 # command with its output in $OUT/log.txt, then packs runs/ without checkpoints and cache (metrics, curves, best
 # models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
 # (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
@@ -14,7 +15,7 @@
 # be; until session 45 the whole cache came back, which the carried-in entries pushed over that). The carry holds 64 MiB
 # with the tracked files (17 MiB in session 36) and .whl/ (40 MiB, peers' wheels included): a cache fits beside them
 # only when small, or beside a .whl/ without the peers'. Unpacked here into .xla-cache/ (git-ignored) and named in a
-# later call's carry ([".whl", ".xla-cache"]), it seeds runs/xla-cache on a fresh machine, whose programs then load
+# later call's carry ([".whl", ".xla-cache"]), it seeds the cache on a fresh machine, whose programs then load
 # instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by card, JAX version and XLA flags, so H100 and
 # H200 entries share the folder; a run's total_steps is in its programs' shapes (the replay holds min(buffer_size,
 # total_steps) rows), so only a run of the same length hits. Add a returned file to it with
@@ -32,22 +33,27 @@ if [[ ! -f $site/.from.whl && ! -f $site/.from$(basename "$wheels") ]]; then
     "$wheels"/*.whl || { echo "wheel install from $wheels/ failed" >&2; exit 1; }
   touch "$site/.from$(basename "$wheels")"
 fi
-export PYTHONPATH=$site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$PWD/runs/xla-cache
+# the cache's path is part of every entry's key (JAX puts XLA's autotune cache, a folder inside it, into the compile
+# options it hashes): a fixed path, not one inside the checkout, whose place on the machine may differ from lease
+# to lease (session 57: the carried entries of session 54's very run all missed)
+cache=${JSNN_XLA_CACHE:-/tmp/jsnn-xla-cache}
+export PYTHONPATH=$site:$PWD PYTHONUNBUFFERED=1 JAX_COMPILATION_CACHE_DIR=$cache
 export JSNN_MODELS=${JSNN_MODELS:-runs/models}  # exported models come back in artifacts.tgz; copy them to models/
 out=${OUT:-/tmp/device-out}
-mkdir -p runs/xla-cache "$out"
+mkdir -p runs "$cache" "$out"
 # every carried cache folder seeds it: .xla-cache, and .xla-cache-<name> ones kept apart by what their programs run
 # (.xla-cache-grids: the robustness grids; .xla-cache-hc: HalfCheetah FS-DDPG; .xla-cache-h200: Hopper DDPG and
 # FS-DDPG's bench programs as an H200 compiled them), so a carry names only those it needs
 for seed_dir in .xla-cache .xla-cache-*; do
-  if [[ -d $seed_dir ]]; then cp -rn "$seed_dir"/. runs/xla-cache/; fi
+  if [[ -d $seed_dir ]]; then cp -rn "$seed_dir"/. "$cache"/; fi
 done
 # the cache's entries before the command: the ones not to bring back (unless an earlier device_job of the same tool
 # call wrote them: $OUT starts empty at each call, and $OUT/.xla-cache-new lists what this call's jobs wrote)
-cache_entries() { (cd runs/xla-cache && find . -type f | LC_ALL=C sort); }
+cache_entries() { (cd "$cache" && find . -type f | LC_ALL=C sort); }
 cache_before=$(cache_entries)
 # the card, and the machine's kernel (4.4.0: gVisor, whose GPU proxy slows every kernel launch)
-{ nvidia-smi --query-gpu=name,memory.used --format=csv,noheader; echo "kernel $(uname -r)"; } 2>/dev/null \
+{ nvidia-smi --query-gpu=name,memory.used,driver_version --format=csv,noheader; echo "kernel $(uname -r)"
+  echo "checkout $PWD, compilation cache $cache"; } 2>/dev/null \
   | tee -a "$out/log.txt"
 # the command is stopped after JSNN_JOB_SECONDS (default 560: the tool's 600-s limit minus packing), so the
 # artifacts below are always written; checkpoints are atomic, so a stopped run resumes from its last one. train.py
@@ -132,7 +138,7 @@ new_list=$out/.xla-cache-new
   | LC_ALL=C sort -u >"$new_list.tmp" && mv "$new_list.tmp" "$new_list"
 rm -f "$out/xla-cache.tgz"
 if [[ -s $new_list ]]; then
-  tar czf "$out/xla-cache.tgz" -C runs/xla-cache -T "$new_list" 2>/dev/null || rm -f "$out/xla-cache.tgz"
+  tar czf "$out/xla-cache.tgz" -C "$cache" -T "$new_list" 2>/dev/null || rm -f "$out/xla-cache.tgz"
 fi
 if [[ -f $out/xla-cache.tgz ]] && (( $(stat -c %s "$out/xla-cache.tgz") > 16 * 1024 * 1024 )); then
   echo "xla-cache.tgz over 16 MiB: not brought back" | tee -a "$out/log.txt"; rm -f "$out/xla-cache.tgz"

@@ -26,7 +26,9 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
     (root / ".xla-cache" / "carried-entry").write_text("compiled elsewhere")  # carried in: not sent back
     (root / ".xla-cache-hc" / "sub").mkdir(parents=True)  # a second carried folder seeds the cache too
     (root / ".xla-cache-hc" / "sub" / "carried-hc").write_text("compiled elsewhere")
-    env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120", "JSNN_JOB_SECONDS": "60"}
+    cache = tmp_path / "cache"
+    env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120", "JSNN_JOB_SECONDS": "60",
+           "JSNN_XLA_CACHE": str(cache)}
 
     def job(command, fresh_out=True):  # fresh_out: a new tool call (its $OUT starts empty)
         if fresh_out:
@@ -36,18 +38,36 @@ def test_only_the_cache_entries_written_on_the_machine_come_back(tmp_path):
         assert r.returncode == 0, r.stdout + r.stderr
         return out / "xla-cache.tgz"
 
-    tgz = job("mkdir -p runs/xla-cache/sub runs/metrics && echo a > runs/xla-cache/new-1 && "
-              "echo b > runs/xla-cache/sub/new-2 && echo 1 > runs/metrics/m.csv")
+    tgz = job('c=$JAX_COMPILATION_CACHE_DIR; mkdir -p "$c/sub" runs/metrics && echo a > "$c/new-1" && '
+              'echo b > "$c/sub/new-2" && echo 1 > runs/metrics/m.csv')
     assert _names(tgz) == {"new-1", "sub/new-2"}
-    seeded = {p.relative_to(root / "runs" / "xla-cache").as_posix() for p in (root / "runs" / "xla-cache").rglob("*")}
+    seeded = {p.relative_to(cache).as_posix() for p in cache.rglob("*")}
     assert {"carried-entry", "sub/carried-hc"} <= seeded
     assert "metrics/m.csv" in {n.removeprefix("runs/") for n in _names(out / "artifacts.tgz")}
     # a later call on the same warm machine returns only what it wrote itself
-    assert _names(job("echo c > runs/xla-cache/new-3")) == {"new-3"}
+    assert _names(job('echo c > "$JAX_COMPILATION_CACHE_DIR/new-3"')) == {"new-3"}
     assert not job("true").exists()  # nothing compiled: no file
     # two jobs in one tool call (lease_hopper_fsddpg.sh start: the gate, then training): both jobs' entries
-    job("echo d > runs/xla-cache/new-4")
-    assert _names(job("echo e > 'runs/xla-cache/new 5'", fresh_out=False)) == {"new-4", "new 5"}
+    job('echo d > "$JAX_COMPILATION_CACHE_DIR/new-4"')
+    assert _names(job('echo e > "$JAX_COMPILATION_CACHE_DIR/new 5"', fresh_out=False)) == {"new-4", "new 5"}
+
+
+def test_the_compilation_cache_has_one_path_wherever_the_checkout_lies(tmp_path):
+    """JAX's cache key holds the cache directory's path (XLA's autotune cache inside it is a compile option), so
+    device_job.sh puts the cache at a fixed path, not in the checkout, which may lie elsewhere on the next machine:
+    two checkouts at different places name the same cache."""
+    seen = []
+    for place in ("a", "b/deeper"):
+        root, site, out = _machine(tmp_path / place)
+        env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
+               "JSNN_JOB_SECONDS": "60"}
+        env.pop("JSNN_XLA_CACHE", None)
+        command = 'echo "cache=$JAX_COMPILATION_CACHE_DIR"'
+        r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+        seen += [line for line in (out / "log.txt").read_text().splitlines() if line.startswith("cache=")]
+    assert seen == ["cache=/tmp/jsnn-xla-cache"] * 2
 
 
 def _machine(tmp_path):
@@ -66,7 +86,7 @@ def _detached_call(tmp_path, name, command, seconds, **extra):
     root, site, out = tmp_path / "repo", tmp_path / "site", tmp_path / "out"
     shutil.rmtree(out, ignore_errors=True)  # each tool call's $OUT starts empty
     env = {**os.environ, "OUT": str(out), "JSNN_SITE": str(site), "JSNN_TOOL_LIMIT": "120",
-           "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": name, **extra}
+           "JSNN_JOB_SECONDS": str(seconds), "JSNN_DETACH": name, "JSNN_XLA_CACHE": str(tmp_path / "cache"), **extra}
     r = subprocess.run(["bash", "experiments/device_job.sh", "bash", "-c", command], cwd=root, env=env,
                        capture_output=True, text=True, timeout=60)
     return r.returncode, (out / "log.txt").read_text().splitlines()
