@@ -4,11 +4,10 @@
 #   bash experiments/device_job.sh COMMAND [ARGS...]      e.g.  bash experiments/device_job.sh bash experiments/reproduce.sh hopper 8.3
 #
 # Installs the carried wheels (.whl/, from ../shared/device/wheels.sh) once per machine, sets the persistent XLA
-# compilation cache ($JSNN_XLA_CACHE, /tmp/jsnn-xla-cache: a resumed command on the same warm machine skips
-# compilation), runs the
-# command with its output in $OUT/log.txt, then packs runs/ without checkpoints and cache (metrics, curves, best
-# models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the command's
-# (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
+# compilation cache ($JSNN_XLA_CACHE, default /tmp/jsnn-xla-cache: a resumed command on the same warm machine skips
+# compilation), runs the command with its output in $OUT/log.txt, then packs runs/ without checkpoints (metrics,
+# curves, best models, final evaluations, models exported to runs/models) into $OUT/artifacts.tgz. Exit status: the
+# command's (124: stopped by the time limit; 137: killed 15 s later, the chunk not finished).
 #
 # The compilation cache also outlives the machine: its entries written on this machine (not those carried in, nor those
 # an earlier call on it returned) come back as $OUT/xla-cache.tgz (if at most 16 MiB, the most one file from $OUT may
