@@ -17,8 +17,9 @@
 # later call's carry ([".whl", ".xla-cache"]), it seeds the cache on a fresh machine, whose programs then load
 # instead of compiling (~2 min for the FS-DDPG chunk). Entries are keyed by card, JAX version and XLA flags, so H100 and
 # H200 entries share the folder; a run's total_steps is in its programs' shapes (the replay holds min(buffer_size,
-# total_steps) rows), so only a run of the same length hits. Add a returned file to it with
-# `tar xzf FILES_AT/xla-cache.tgz -C .xla-cache`.
+# total_steps) rows), so only a run of the same length hits; the cache's own path is in the key too (below), so
+# entries returned before session 57 (the cache then lay in the checkout) no longer hit. Add a returned file to it
+# with `tar xzf FILES_AT/xla-cache.tgz -C .xla-cache`.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 # JSNN_WHEELS: the carried wheel folder, .whl (everything, the peers' wheels too) or .whl-core (what training and

@@ -14,6 +14,7 @@ import numpy as np
 import optax
 import pytest
 
+from jaxprs import all_eqns
 from jsnn import config as config_lib
 from jsnn.agents import make_agent
 from jsnn.config import ConfigError
@@ -375,17 +376,6 @@ def test_paired_update_schedule_gives_the_sequential_numbers(algo):
         assert max(moved) > 1e-6, field
 
 
-def _eqns(jaxpr):
-    """Every equation of `jaxpr` and of the jaxprs inside its equations (scan bodies, cond branches, pjit)."""
-    for eqn in jaxpr.eqns:
-        yield eqn
-        for value in eqn.params.values():
-            for sub in value if isinstance(value, (tuple, list)) else (value,):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    yield from _eqns(inner)
-
-
 @struct.dataclass
 class _LinearState:
     obs: jax.Array
@@ -454,9 +444,9 @@ def test_chunk_equals_the_step_by_step_loop_and_skips_updates_before_learning_st
         for field in _LEARNED_FIELDS + ("replay", "env_state", "noise", "key", "steps"):
             jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
                          getattr(got, field), getattr(expected[i], field))
-    conds = [e for e in _eqns(jaxpr.jaxpr) if e.primitive.name == "cond"]
+    conds = [e for e in all_eqns(jaxpr.jaxpr) if e.primitive.name == "cond"]
     update_conds = [e for e in conds if any(x.primitive.name == "scan" and x.params["length"] == cfg.updates_per_step
-                                             for b in e.params["branches"] for x in _eqns(b.jaxpr))]
+                                             for b in e.params["branches"] for x in all_eqns(b.jaxpr))]
     assert len(update_conds) == 1, f"{len(conds)} conds, {len(update_conds)} around the updates"
 
 

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxprs import all_eqns
 from jsnn.neuron_kernels import VARIANTS, constants, fused_recurrence
 from jsnn.neurons import KERNELS, LIFParameters, LIParameters, li_scan, lif_scan
 
@@ -138,23 +139,12 @@ def test_a_bias_whose_neurons_tile_the_blocks_is_one_shared_block(spiking):
             assert float(jnp.abs(g_s).max()) > 1e-3
             np.testing.assert_allclose(np.asarray(g_v), np.asarray(g_s), rtol=1e-4, atol=1e-5)
         jaxpr = jax.make_jaxpr(jax.grad(loss, argnums=(0, 1)), static_argnums=2)(x[0], bias[0], variant)
-        shapes = [[v.aval.shape for v in e.invars] for e in _all_eqns(jaxpr.jaxpr) if e.primitive.name == "pallas_call"]
+        shapes = [[v.aval.shape for v in e.invars] for e in all_eqns(jaxpr.jaxpr) if e.primitive.name == "pallas_call"]
         assert (1, neuron_kernels.BLOCK) in shapes[0], shapes  # the forward kernel's bias: one block
         assert not any((1, 1024) in call for call in shapes), shapes  # no bias row of every lane, in any kernel
     for variant in VARIANTS[1:]:  # the variants change the schedule, not the numbers
         for g_v, g_p in zip(g[variant], g["pallas"]):
             np.testing.assert_array_equal(np.asarray(g_v), np.asarray(g_p))
-
-
-def _all_eqns(jaxpr):
-    """Every equation of a jaxpr and of the jaxprs nested in its equations' parameters."""
-    for e in jaxpr.eqns:
-        yield e
-        for v in e.params.values():
-            for sub in (v if isinstance(v, (tuple, list)) else (v,)):
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    yield from _all_eqns(inner)
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
