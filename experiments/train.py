@@ -4,9 +4,11 @@ The study's hyperparameters for (algo, env) come from experiments/configs/<algo>
 (YAML or JSON) and `--set key=value` override any field. All seeds train in one program (vmapped); on a GPU
 `envs_per_seed` defaults to 8 environments per seed with as many updates per vector step (the study's one update
 per environment step, 8x fewer sequential environment steps; 40 learned markedly slower on HalfCheetah and pinned a
-quarter of Hopper's actors, RESULTS.md), 25 snapshots are evaluated per batched rollout (`eval_group`, 10 on a
-CPU), the spiking neurons run as fused Pallas kernels (`neuron_kernel=pallas_prefetch`; "scan" on a CPU) and
-FS-DDPG's chunk compiles with `xla_options` jsnn.train.GPU_FSDDPG_XLA_OPTIONS; on a CPU envs_per_seed defaults to 1.
+quarter of Hopper's actors, RESULTS.md), except where a GPU run measured a layout that meets issue 4's time bars
+(GPU_LAYOUTS: Hopper DDPG 80 after 10k steps at 1, Hopper FS-DDPG 200 after 10k at 8), 25 snapshots are evaluated
+per batched rollout (`eval_group`, 10 on a CPU), the spiking neurons run as fused Pallas kernels
+(`neuron_kernel=pallas_prefetch`; "scan" on a CPU) and FS-DDPG's chunk compiles with `xla_options`
+jsnn.train.GPU_FSDDPG_XLA_OPTIONS; on a CPU envs_per_seed defaults to 1.
 """
 
 from __future__ import annotations
@@ -25,6 +27,15 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent))
 # per seed"); 40 from the first step also pinned a quarter of DDPG's actors on Hopper ("Seed collapse"). A larger
 # layout is a `--set envs_per_seed=N` away (with `early_steps` / `early_envs_per_seed` for an early phase at 8)
 GPU_ENVS_PER_SEED = 8
+# the GPU layout per (algo, robot) where a whole 5 x 1M run measured one that fits issue 4's time bars on one card
+# (RESULTS.md): Hopper DDPG 2601 +- 460 in 9.7 min (H100, sessions 54 and 57), Hopper FS-DDPG 1514 +- 534 in 23.6 min
+# (H200, session 58). A layout field given by --set or --config replaces the whole of it; --quick keeps
+# GPU_ENVS_PER_SEED; a run it does not fit (e.g. --steps 10000) falls back to GPU_ENVS_PER_SEED with a note
+LAYOUT_FIELDS = ("envs_per_seed", "early_steps", "early_envs_per_seed", "updates_per_vector_step")
+GPU_LAYOUTS = {
+    ("ddpg", "hopper"): {"envs_per_seed": 80, "early_steps": 10000, "early_envs_per_seed": 1},
+    ("fsddpg", "hopper"): {"envs_per_seed": 200, "early_steps": 10000, "early_envs_per_seed": 8},
+}
 # snapshots per batched evaluation on a GPU: a rollout costs ~the same at 250 or 625 episodes (latency-bound MJX
 # steps, BENCHMARKS.md), so 25 instead of 10 cuts a 1M-step run's evaluation ~2.5x (metrics every 250k steps)
 GPU_EVAL_GROUP = 25
@@ -106,10 +117,26 @@ def build_config(args):
         env = envs.get_spec(args.env).name
     except ValueError as e:
         raise config_lib.ConfigError(f"--env: {e}") from None
-    config = config_lib.load(args.algo, env, args.config, overrides + args.set,
-                             preset=config_lib.preset_path(args.algo, env).is_file())
+
+    def load(layout_overrides):  # --set last: what the user gives wins
+        return config_lib.load(args.algo, env, args.config, overrides + layout_overrides + args.set,
+                               preset=config_lib.preset_path(args.algo, env).is_file())
+
+    config = load([])
+    layout = GPU_LAYOUTS.get((args.algo, env)) if gpu_defaults and not args.quick else None
+    if layout and not explicit & set(LAYOUT_FIELDS):
+        try:
+            config = load([f"{k}={v}" for k, v in layout.items()])
+        except config_lib.ConfigError as e:
+            print(f"note: {env}'s GPU layout ({_describe(layout)}) does not fit this run ({e}): "
+                  f"{config.envs_per_seed} envs/seed instead", file=sys.stderr)
     check_compiler_options(config)  # xla_options this XLA refuses: a config error now, not a traceback later
     return config
+
+
+def _describe(layout: dict) -> str:
+    early = f" after {layout['early_steps']} steps at {layout['early_envs_per_seed']}" if layout["early_steps"] else ""
+    return f"{layout['envs_per_seed']} envs/seed{early}"
 
 
 @contextlib.contextmanager

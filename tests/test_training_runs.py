@@ -473,10 +473,11 @@ def test_cli_errors_are_clear(tmp_path, capsys):
         finalize_run(tmp_path / "bare")
 
 
-def test_gpu_default_layout(monkeypatch):
+def test_gpu_default_layout(monkeypatch, capsys):
     """On a GPU train.py defaults to 8 envs/seed with 8 updates per vector step (one per environment step), no early
     phase, 25 snapshots per evaluation, the prefetching Pallas neurons and, for FS-DDPG, the chunk's XLA options
-    (known to this XLA: build_config compiles with them); explicit settings are kept as given."""
+    (known to this XLA: build_config compiles with them), except Hopper's measured layouts (GPU_LAYOUTS); explicit
+    settings are kept as given."""
     import jax
 
     from jsnn.train import GPU_FSDDPG_XLA_OPTIONS
@@ -490,8 +491,18 @@ def test_gpu_default_layout(monkeypatch):
     cpu = build()
     assert (cpu.envs_per_seed, cpu.early_steps, cpu.eval_group) == (1, 0, 10)
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
-    gpu = build()
-    assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps) == (8, 8, 0)
+    gpu = build()  # Hopper's measured layouts: DDPG 80 after 10k at 1, FS-DDPG 200 after 10k at 8
+    assert (gpu.envs_per_seed, gpu.updates_per_step, gpu.early_steps, gpu.early_envs_per_seed) == (80, 80, 10000, 1)
+    fast = spiking()
+    assert (fast.envs_per_seed, fast.updates_per_step) == (200, 200)
+    assert (fast.early_steps, fast.early_envs_per_seed) == (10_000, 8)
+    assert (build("--quick").envs_per_seed, build("--quick").early_steps) == (8, 0)  # a laptop-sized run: 8
+    capsys.readouterr()
+    short = build("--steps", "10000")  # the layout's early phase would be the whole run: 8, with a note that says so
+    assert (short.envs_per_seed, short.early_steps) == (8, 0)
+    assert "hopper's GPU layout (80 envs/seed after 10000 steps at 1) does not fit" in capsys.readouterr().err
+    narrow = build("--set", "envs_per_seed=8")  # any layout field given: the whole layout is the user's
+    assert (narrow.envs_per_seed, narrow.updates_per_step, narrow.early_steps) == (8, 8, 0)
     assert gpu.eval_group == 25 and build("--set", "eval_group=4").eval_group == 4
     assert (cpu.neuron_kernel, gpu.neuron_kernel) == ("scan", "pallas_prefetch")
     assert build("--set", "neuron_kernel=scan").neuron_kernel == "scan"
@@ -503,7 +514,8 @@ def test_gpu_default_layout(monkeypatch):
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert build("--layout", "cpu").replace(neuron_kernel="scan") == cpu
     cheetah = train_cli.build_config(train_cli.parse_args(["--env", "halfcheetah", "--algo", "ddpg"]))
-    assert (cheetah.envs_per_seed, cheetah.learning_starts % 8, cheetah.eval_every % 8) == (8, 0, 0)
+    assert (cheetah.envs_per_seed, cheetah.early_steps) == (8, 0)  # no measured layout: GPU_ENVS_PER_SEED
+    assert (cheetah.learning_starts % 8, cheetah.eval_every % 8) == (0, 0)
     wide = build("--set", "envs_per_seed=40", "--set", "early_steps=10000")  # the older layout, on request
     assert (wide.envs_per_seed, wide.updates_per_step, wide.early_steps, wide.early_envs_per_seed) == (40, 40, 10000, 8)
 
