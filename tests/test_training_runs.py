@@ -496,7 +496,8 @@ def test_gpu_default_layout(monkeypatch, capsys):
     fast = spiking()
     assert (fast.envs_per_seed, fast.updates_per_step) == (200, 200)
     assert (fast.early_steps, fast.early_envs_per_seed) == (10_000, 8)
-    assert (build("--quick").envs_per_seed, build("--quick").early_steps) == (8, 0)  # a laptop-sized run: 8
+    quick = build("--quick")
+    assert (quick.envs_per_seed, quick.early_steps) == (8, 0)  # a laptop-sized run: 8
     capsys.readouterr()
     short = build("--steps", "10000")  # the layout's early phase would be the whole run: 8, with a note that says so
     assert (short.envs_per_seed, short.early_steps) == (8, 0)
