@@ -18,8 +18,11 @@
 # JSNN_SEED_RUNS=N trains the seeds as N separate one-seed runs (seed 0 .. N-1, runs/<algo>-<robot>-seeds/
 # seed_<k>/), one after another, then joins them into runs/<algo>-<robot> (python -m jsnn.models merge): for a
 # run of all seeds that does not fit one machine lease, whose replay cannot outlive it (BENCHMARKS.md). Every
-# command then finishes one seed (or more) for good. JSNN_PARALLEL=K (default 1) runs up to K of those one-seed
-# runs at once, as K processes sharing the card (each given 0.85/K of its memory). Measured on an H200 (session 10,
+# command then finishes one seed (or more) for good. JSNN_SEED_GROUPS="3 2" trains runs of several seeds each
+# instead (here seeds 0-2 vmapped in one run, runs/<algo>-<robot>-seeds/seeds_0-2/, then seeds 3-4), joined the
+# same way: for seeds that fit a lease in groups but not all together (HalfCheetah FS-DDPG, BENCHMARKS.md, session
+# 59); JSNN_SEED_RUNS=N is JSNN_SEED_GROUPS of N ones. JSNN_PARALLEL=K (default 1) runs up to K of those runs at
+# once, as K processes sharing the card (each given 0.85/K of its memory). Measured on an H200 (session 10,
 # BENCHMARKS.md): 2 processes each ran 2.17x slower than one alone (time-sliced), so it gains nothing there.
 set -euo pipefail
 robot=${1:?usage: reproduce.sh ROBOT [MINUTES] [-- train.py args]}
@@ -32,8 +35,22 @@ runs=${JSNN_RUNS:-runs}
 models=${JSNN_MODELS:-models}
 shipped=${JSNN_SHIPPED_MODELS:-models}  # the models checked in with the repository (bounds of last resort)
 seed_runs=${JSNN_SEED_RUNS:-0}
+seed_groups=${JSNN_SEED_GROUPS:-}
 parallel=${JSNN_PARALLEL:-1}
 [[ $parallel =~ ^[1-9][0-9]*$ ]] || { echo "JSNN_PARALLEL must be a positive integer, not '$parallel'" >&2; exit 2; }
+[[ $seed_runs =~ ^[0-9]+$ ]] || {
+  echo "JSNN_SEED_RUNS must be a number of one-seed runs, not '$seed_runs'" >&2; exit 2; }
+if [[ -n $seed_groups ]]; then
+  [[ $seed_runs == 0 ]] || { echo "JSNN_SEED_RUNS and JSNN_SEED_GROUPS both set: give one" >&2; exit 2; }
+  [[ $seed_groups =~ ^[[:space:]]*[1-9][0-9]*([[:space:]]+[1-9][0-9]*)*[[:space:]]*$ ]] || {
+    echo "JSNN_SEED_GROUPS must be positive seed counts separated by spaces, e.g. \"3 2\"; not '$seed_groups'" >&2
+    exit 2; }
+  [[ $seed_groups =~ [0-9][[:space:]]+[0-9] ]] || {
+    echo "JSNN_SEED_GROUPS needs two groups or more to join (got '$seed_groups'); one is a plain run" >&2; exit 2; }
+else
+  for ((k = 0; k < seed_runs; k++)); do seed_groups+=" 1"; done
+fi
+read -r -a group_sizes <<<"$seed_groups"
 start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
@@ -71,21 +88,28 @@ train() {
 for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
   [[ $algo == ddpg || $algo == fsddpg ]] || { echo "JSNN_ALGOS: unknown agent '$algo' (ddpg, fsddpg)" >&2; exit 2; }
   run=$runs/$algo-$robot
-  if [[ $seed_runs -gt 0 && ! -f $run/final_eval.json ]]; then
-    parts=()
-    for ((k = 0; k < seed_runs; k++)); do parts+=("$runs/$algo-$robot-seeds/seed_$k"); done
+  if [[ ${#group_sizes[@]} -gt 0 && ! -f $run/final_eval.json ]]; then
+    # part i: seeds first[i] .. first[i] + size[i] - 1 in one run (seed_<k>/ if one seed, seeds_<k>-<last>/)
+    parts=() firsts=() labels=() k=0
+    for g in "${group_sizes[@]}"; do
+      label=$k; ((g > 1)) && label=$k-$((k + g - 1))
+      firsts+=("$k"); labels+=("$label"); k=$((k + g))
+      name=seed_$label; ((g > 1)) && name=seeds_$label
+      parts+=("$runs/$algo-$robot-seeds/$name")
+    done
+    part() { train "${parts[$1]}" "$algo" --seeds "${group_sizes[$1]}" --set "seed=${firsts[$1]}"; }
     if [[ $parallel -le 1 ]]; then
-      for ((k = 0; k < seed_runs; k++)); do train "${parts[k]}" "$algo" --seeds 1 --set "seed=$k"; done
+      for i in "${!parts[@]}"; do part "$i"; done
     else
-      # waves of up to $parallel unfinished seeds, each a background process whose output is prefixed with its seed
+      # waves of up to $parallel unfinished parts, each a background process whose output is prefixed with its seeds
       todo=()
-      for ((k = 0; k < seed_runs; k++)); do [[ -f ${parts[k]}/final_eval.json ]] || todo+=("$k"); done
+      for i in "${!parts[@]}"; do [[ -f ${parts[i]}/final_eval.json ]] || todo+=("$i"); done
       share=$(python3 -c "print(round(0.85 / $parallel, 3))")
       export XLA_PYTHON_CLIENT_MEM_FRACTION=${XLA_PYTHON_CLIENT_MEM_FRACTION:-$share}
-      for ((i = 0; i < ${#todo[@]}; i += parallel)); do
+      for ((w = 0; w < ${#todo[@]}; w += parallel)); do
         pids=()
-        for k in "${todo[@]:i:parallel}"; do
-          ( train "${parts[k]}" "$algo" --seeds 1 --set "seed=$k" ) > >(sed -u "s/^/[seed $k] /") 2>&1 &
+        for i in "${todo[@]:w:parallel}"; do
+          ( part "$i" ) > >(sed -u "s/^/[seed ${labels[i]}] /") 2>&1 &
           pids+=("$!")
         done
         worst=0

@@ -558,38 +558,63 @@ def test_reproduce_script_agent_by_agent(tmp_path):
 
 
 @pytest.mark.slow  # ~3 min on 2 cores: five processes each compile; merge_runs itself is tested below
-@pytest.mark.parametrize("parallel", ["1", "2"])
-def test_reproduce_script_seed_by_seed(tmp_path, parallel):
-    """JSNN_SEED_RUNS=2: two one-seed runs (seeds 0 and 1), one after the other or side by side (JSNN_PARALLEL),
-    joined into runs/ddpg-inverted_pendulum, exported and evaluated (InvertedPendulum: the fastest robot to
-    compile)."""
+@pytest.mark.parametrize("split, parallel", [("runs", "1"), ("runs", "2"), ("groups", "1")])
+def test_reproduce_script_seed_by_seed(tmp_path, split, parallel):
+    """JSNN_SEED_RUNS=3: three one-seed runs (seeds 0, 1, 2), one after the other or side by side (JSNN_PARALLEL);
+    JSNN_SEED_GROUPS="2 1": a run of seeds 0-1 vmapped, then one of seed 2. Either is joined into
+    runs/ddpg-inverted_pendulum, exported and evaluated (InvertedPendulum: the fastest robot to compile)."""
     import os
     import pathlib
     import subprocess
 
     root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
+    how = {"JSNN_SEED_RUNS": "3"} if split == "runs" else {"JSNN_SEED_GROUPS": "2 1"}
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
-           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", "JSNN_SEED_RUNS": "2", "JSNN_PARALLEL": parallel,
+           "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", **how, "JSNN_PARALLEL": parallel,
            "PATH": path_with_this_python(tmp_path)}
     done = subprocess.run(["bash", "experiments/reproduce.sh", "inverted_pendulum", "--", "--steps", "2000", *tiny],
                           cwd=root, env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
-    parts = [tmp_path / "runs" / "ddpg-inverted_pendulum-seeds" / f"seed_{k}" for k in (0, 1)]
-    for k, part in enumerate(parts):
+    # (directory, config seed, seeds) of each part
+    want = ([("seed_0", 0, 1), ("seed_1", 1, 1), ("seed_2", 2, 1)] if split == "runs"
+            else [("seeds_0-1", 0, 2), ("seed_2", 2, 1)])
+    parts = [tmp_path / "runs" / "ddpg-inverted_pendulum-seeds" / name for name, _, _ in want]
+    for part, (_, seed, seeds) in zip(parts, want):
         cfg = json.loads((part / "config.json").read_text())
-        assert (cfg["seed"], cfg["seeds"]) == (k, 1)
+        assert (cfg["seed"], cfg["seeds"]) == (seed, seeds)
     finals = [json.loads((p / "final_eval.json").read_text()) for p in parts]
     merged = json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "final_eval.json").read_text())
-    assert merged["returns"] == finals[0]["returns"] + finals[1]["returns"]
-    assert json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "config.json").read_text())["seeds"] == 2
-    # DDPG's bounds (E11) of the joined run: those of both seeds' rollouts
+    assert merged["returns"] == sum((f["returns"] for f in finals), [])
+    assert json.loads((tmp_path / "models" / "inverted_pendulum-ddpg" / "config.json").read_text())["seeds"] == 3
+    # DDPG's bounds (E11) of the joined run: those of every seed's rollouts
     with np.load(tmp_path / "models" / "inverted_pendulum-ddpg" / "bounds.npz") as b:
         lows = [np.load(p / "bounds.npz")["s_min"] for p in parts]
-        np.testing.assert_array_equal(b["s_min"], np.minimum(*lows))
+        np.testing.assert_array_equal(b["s_min"], np.minimum.reduce(lows))
     assert "protocol done for inverted_pendulum" in done.stdout
     # side by side, each seed's output is labelled with it
     assert ("[seed 1] " in done.stdout + done.stderr) == (parallel == "2")
+
+
+@pytest.mark.parametrize("how, message", [
+    ({"JSNN_SEED_GROUPS": "3 x"}, "JSNN_SEED_GROUPS must be positive seed counts"),
+    ({"JSNN_SEED_GROUPS": "0 5"}, "JSNN_SEED_GROUPS must be positive seed counts"),
+    ({"JSNN_SEED_GROUPS": "5"}, "JSNN_SEED_GROUPS needs two groups or more"),
+    ({"JSNN_SEED_GROUPS": "3 2", "JSNN_SEED_RUNS": "5"}, "JSNN_SEED_RUNS and JSNN_SEED_GROUPS both set"),
+    ({"JSNN_SEED_RUNS": "five"}, "JSNN_SEED_RUNS must be a number of one-seed runs"),
+])
+def test_reproduce_script_refuses_bad_seed_split(tmp_path, how, message):
+    """A seed split reproduce.sh cannot train is refused before any run starts, naming the variable."""
+    import os
+    import pathlib
+    import subprocess
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"), **how}
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper"], cwd=root, env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+    assert not (tmp_path / "runs").exists()
 
 
 def test_union_bounds_equals_bounds_of_all_rollouts():
