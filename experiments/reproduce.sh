@@ -45,12 +45,12 @@ if [[ -n $seed_groups ]]; then
   [[ $seed_groups =~ ^[[:space:]]*[1-9][0-9]*([[:space:]]+[1-9][0-9]*)*[[:space:]]*$ ]] || {
     echo "JSNN_SEED_GROUPS must be positive seed counts separated by spaces, e.g. \"3 2\"; not '$seed_groups'" >&2
     exit 2; }
-  [[ $seed_groups =~ [0-9][[:space:]]+[0-9] ]] || {
-    echo "JSNN_SEED_GROUPS needs two groups or more to join (got '$seed_groups'); one is a plain run" >&2; exit 2; }
 else
   for ((k = 0; k < seed_runs; k++)); do seed_groups+=" 1"; done
 fi
 read -r -a group_sizes <<<"$seed_groups"
+[[ ${#group_sizes[@]} != 1 ]] || { echo "JSNN_SEED_GROUPS / JSNN_SEED_RUNS: one run has nothing to join (got" \
+  "'${seed_groups# }'); give two or more, or neither for a plain run" >&2; exit 2; }
 start=$(date +%s)
 left() { python3 -c "print(max(0.0, $minutes - ($(date +%s) - $start) / 60))"; }
 say() { echo "+ $*" >&2; "$@"; }
@@ -92,10 +92,10 @@ for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
     # part i: seeds first[i] .. first[i] + size[i] - 1 in one run (seed_<k>/ if one seed, seeds_<k>-<last>/)
     parts=() firsts=() labels=() k=0
     for g in "${group_sizes[@]}"; do
-      label=$k; ((g > 1)) && label=$k-$((k + g - 1))
-      firsts+=("$k"); labels+=("$label"); k=$((k + g))
-      name=seed_$label; ((g > 1)) && name=seeds_$label
-      parts+=("$runs/$algo-$robot-seeds/$name")
+      if ((g > 1)); then label="seeds $k-$((k + g - 1))"; else label="seed $k"; fi
+      name=${label/ /_}
+      parts+=("$runs/$algo-$robot-seeds/$name") firsts+=("$k") labels+=("$label")
+      k=$((k + g))
     done
     part() { train "${parts[$1]}" "$algo" --seeds "${group_sizes[$1]}" --set "seed=${firsts[$1]}"; }
     if [[ $parallel -le 1 ]]; then
@@ -109,7 +109,7 @@ for algo in ${JSNN_ALGOS:-ddpg fsddpg}; do
       for ((w = 0; w < ${#todo[@]}; w += parallel)); do
         pids=()
         for i in "${todo[@]:w:parallel}"; do
-          ( part "$i" ) > >(sed -u "s/^/[seed ${labels[i]}] /") 2>&1 &
+          ( part "$i" ) > >(sed -u "s/^/[${labels[i]}] /") 2>&1 &
           pids+=("$!")
         done
         worst=0

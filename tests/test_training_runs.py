@@ -599,7 +599,8 @@ def test_reproduce_script_seed_by_seed(tmp_path, split, parallel):
 @pytest.mark.parametrize("how, message", [
     ({"JSNN_SEED_GROUPS": "3 x"}, "JSNN_SEED_GROUPS must be positive seed counts"),
     ({"JSNN_SEED_GROUPS": "0 5"}, "JSNN_SEED_GROUPS must be positive seed counts"),
-    ({"JSNN_SEED_GROUPS": "5"}, "JSNN_SEED_GROUPS needs two groups or more"),
+    ({"JSNN_SEED_GROUPS": "5"}, "one run has nothing to join"),
+    ({"JSNN_SEED_RUNS": "1"}, "one run has nothing to join"),
     ({"JSNN_SEED_GROUPS": "3 2", "JSNN_SEED_RUNS": "5"}, "JSNN_SEED_RUNS and JSNN_SEED_GROUPS both set"),
     ({"JSNN_SEED_RUNS": "five"}, "JSNN_SEED_RUNS must be a number of one-seed runs"),
 ])
@@ -615,6 +616,46 @@ def test_reproduce_script_refuses_bad_seed_split(tmp_path, how, message):
                        text=True)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_reproduce_script_seed_groups(tmp_path):
+    """JSNN_SEED_GROUPS="3 2": train.py runs seeds 0-2 (config seed 0, 3 seeds) into seeds_0-2/, then seeds 3-4 into
+    seeds_3-4/, and the merge joins them in that order; a finished group is skipped, and a group is not started
+    with less than JSNN_MIN_START_MINUTES left (the lease plan: one group per lease). train.py and the jsnn
+    module calls are stubbed (the slow test above trains for real)."""
+    import pathlib
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    calls = tmp_path / "calls.txt"
+    fake = tmp_path / "bin" / "python3"
+    fake.parent.mkdir()
+    fake.write_text(f"""#!/usr/bin/env bash
+[[ $1 == -c ]] && exec "{sys.executable}" "$@"
+echo "$*" >> "{calls}"
+while (( $# )); do [[ $1 == --out ]] && mkdir -p "$2" && echo "{{}}" > "$2/final_eval.json"; shift; done
+""")
+    fake.chmod(0o755)
+    runs = tmp_path / "runs"
+    env = {**os.environ, "JSNN_RUNS": str(runs), "JSNN_MODELS": str(tmp_path / "models"), "JSNN_ALGOS": "ddpg",
+           "JSNN_SEED_GROUPS": "3 2", "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}"}
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "30"], cwd=root, env=env, capture_output=True,
+                       text=True)
+    assert r.returncode == 0, r.stderr
+    lines = calls.read_text().splitlines()
+    parts = [runs / "ddpg-hopper-seeds" / name for name in ("seeds_0-2", "seeds_3-4")]
+    assert f"--out {parts[0]} " in lines[0] and lines[0].endswith("--seeds 3 --set seed=0")
+    assert f"--out {parts[1]} " in lines[1] and lines[1].endswith("--seeds 2 --set seed=3")
+    assert lines[2] == f"-m jsnn.models merge {parts[0]} {parts[1]} --out {runs / 'ddpg-hopper'} --force"
+    # the next lease: the first group finished, too little time left to start the second
+    shutil.rmtree(runs / "ddpg-hopper")
+    shutil.rmtree(parts[1])
+    calls.unlink()
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "10"], cwd=root,
+                       env={**env, "JSNN_MIN_START_MINUTES": "20"}, capture_output=True, text=True)
+    assert r.returncode == 3 and f"time is up before {parts[1]}" in r.stderr, r.stderr
+    assert not calls.exists()
 
 
 def test_union_bounds_equals_bounds_of_all_rollouts():
