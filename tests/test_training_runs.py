@@ -8,6 +8,8 @@ import json
 import math
 import os
 import shutil
+import subprocess
+import sys
 from types import SimpleNamespace
 
 import jax
@@ -15,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from scripts import load_script, path_with_this_python
+from scripts import ROOT, load_script, path_with_this_python
 
 from jsnn import config as config_lib
 from jsnn.evaluate import summarise_bounds
@@ -525,12 +527,6 @@ def test_gpu_default_layout(monkeypatch, capsys):
 def test_reproduce_script_agent_by_agent(tmp_path):
     """experiments/reproduce.sh, one agent per call (JSNN_ALGOS): DDPG, then FS-DDPG with the runs directory gone,
     so its encoder bounds come from the exported models/<robot>-ddpg; both exported and evaluated."""
-    import os
-    import pathlib
-    import shutil
-    import subprocess
-
-    root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
            "JSNN_MIN_START_MINUTES": "0", "JSNN_SHIPPED_MODELS": str(tmp_path / "no-shipped-models"),
@@ -538,7 +534,7 @@ def test_reproduce_script_agent_by_agent(tmp_path):
 
     def reproduce(algos):
         return subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "--", "--seeds", "2", "--steps", "2000",
-                               *tiny], cwd=root, env={**env, "JSNN_ALGOS": algos}, capture_output=True, text=True)
+                               *tiny], cwd=ROOT, env={**env, "JSNN_ALGOS": algos}, capture_output=True, text=True)
 
     bad = reproduce("ppo")
     assert bad.returncode == 2 and "unknown agent 'ppo'" in bad.stderr
@@ -563,18 +559,13 @@ def test_reproduce_script_seed_by_seed(tmp_path, split, parallel):
     """JSNN_SEED_RUNS=3: three one-seed runs (seeds 0, 1, 2), one after the other or side by side (JSNN_PARALLEL);
     JSNN_SEED_GROUPS="2 1": a run of seeds 0-1 vmapped, then one of seed 2. Either is joined into
     runs/ddpg-inverted_pendulum, exported and evaluated (InvertedPendulum: the fastest robot to compile)."""
-    import os
-    import pathlib
-    import subprocess
-
-    root = pathlib.Path(__file__).resolve().parents[1]
     tiny = [f"--set={k}={v}" for k, v in TINY.items() if k not in ("seeds", "total_steps")]
     how = {"JSNN_SEED_RUNS": "3"} if split == "runs" else {"JSNN_SEED_GROUPS": "2 1"}
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"),
            "JSNN_MIN_START_MINUTES": "0", "JSNN_ALGOS": "ddpg", **how, "JSNN_PARALLEL": parallel,
            "PATH": path_with_this_python(tmp_path)}
     done = subprocess.run(["bash", "experiments/reproduce.sh", "inverted_pendulum", "--", "--steps", "2000", *tiny],
-                          cwd=root, env=env, capture_output=True, text=True)
+                          cwd=ROOT, env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-3000:]
     # (directory, config seed, seeds) of each part
     want = ([("seed_0", 0, 1), ("seed_1", 1, 1), ("seed_2", 2, 1)] if split == "runs"
@@ -606,13 +597,8 @@ def test_reproduce_script_seed_by_seed(tmp_path, split, parallel):
 ])
 def test_reproduce_script_refuses_bad_seed_split(tmp_path, how, message):
     """A seed split reproduce.sh cannot train is refused before any run starts, naming the variable."""
-    import os
-    import pathlib
-    import subprocess
-
-    root = pathlib.Path(__file__).resolve().parents[1]
     env = {**os.environ, "JSNN_RUNS": str(tmp_path / "runs"), "JSNN_MODELS": str(tmp_path / "models"), **how}
-    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper"], cwd=root, env=env, capture_output=True,
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper"], cwd=ROOT, env=env, capture_output=True,
                        text=True)
     assert r.returncode == 2 and message in r.stderr, r.stderr
     assert not (tmp_path / "runs").exists()
@@ -623,11 +609,6 @@ def test_reproduce_script_seed_groups(tmp_path):
     seeds_3-4/, and the merge joins them in that order; a finished group is skipped, and a group is not started
     with less than JSNN_MIN_START_MINUTES left (the lease plan: one group per lease). train.py and the jsnn
     module calls are stubbed (the slow test above trains for real)."""
-    import pathlib
-    import subprocess
-    import sys
-
-    root = pathlib.Path(__file__).resolve().parents[1]
     calls = tmp_path / "calls.txt"
     fake = tmp_path / "bin" / "python3"
     fake.parent.mkdir()
@@ -640,7 +621,7 @@ while (( $# )); do [[ $1 == --out ]] && mkdir -p "$2" && echo "{{}}" > "$2/final
     runs = tmp_path / "runs"
     env = {**os.environ, "JSNN_RUNS": str(runs), "JSNN_MODELS": str(tmp_path / "models"), "JSNN_ALGOS": "ddpg",
            "JSNN_SEED_GROUPS": "3 2", "PATH": f"{fake.parent}{os.pathsep}{os.environ['PATH']}"}
-    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "30"], cwd=root, env=env, capture_output=True,
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "30"], cwd=ROOT, env=env, capture_output=True,
                        text=True)
     assert r.returncode == 0, r.stderr
     lines = calls.read_text().splitlines()
@@ -652,7 +633,7 @@ while (( $# )); do [[ $1 == --out ]] && mkdir -p "$2" && echo "{{}}" > "$2/final
     shutil.rmtree(runs / "ddpg-hopper")
     shutil.rmtree(parts[1])
     calls.unlink()
-    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "10"], cwd=root,
+    r = subprocess.run(["bash", "experiments/reproduce.sh", "hopper", "10"], cwd=ROOT,
                        env={**env, "JSNN_MIN_START_MINUTES": "20"}, capture_output=True, text=True)
     assert r.returncode == 3 and f"time is up before {parts[1]}" in r.stderr, r.stderr
     assert not calls.exists()
